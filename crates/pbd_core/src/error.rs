@@ -1,0 +1,152 @@
+//! The one error type of the core. Every variant carries the context a user
+//! needs to find the bad value; the Python binding maps them to
+//! `shapeservo.ShapeServoError`.
+
+use thiserror::Error;
+
+/// Everything that can go wrong in the core. All variants describe bad input:
+/// the core does not fail on valid input.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum Error {
+    /// An array does not have the expected length.
+    #[error("{what}: expected {expected} entries, got {got}")]
+    ShapeMismatch {
+        /// Which argument.
+        what: &'static str,
+        /// The length it should have.
+        expected: usize,
+        /// The length it has.
+        got: usize,
+    },
+    /// A NaN or infinity was found.
+    #[error("{what} contains a non-finite value (NaN or inf) at index {index}")]
+    NonFinite {
+        /// Which argument.
+        what: &'static str,
+        /// The first offending entry.
+        index: usize,
+    },
+    /// A particle id is outside `0..n`.
+    #[error("{what}: particle id {id} is out of range for a template of {n} particles")]
+    IdOutOfRange {
+        /// Which argument.
+        what: &'static str,
+        /// The offending id.
+        id: i64,
+        /// The number of particles.
+        n: usize,
+    },
+    /// A particle id appears twice in one set.
+    #[error("{what}: particle id {id} appears more than once")]
+    RepeatedId {
+        /// Which argument.
+        what: &'static str,
+        /// The repeated id.
+        id: usize,
+    },
+    /// Fewer than three particles.
+    #[error("a template needs at least 3 particles, got {got}")]
+    TooFewParticles {
+        /// How many were given.
+        got: usize,
+    },
+    /// Two rest points coincide.
+    #[error("rest points {i} and {j} coincide (duplicate rest point)")]
+    DuplicateRestPoint {
+        /// First particle.
+        i: usize,
+        /// Second particle.
+        j: usize,
+    },
+    /// A triangle refers to a particle that does not exist or repeats a vertex.
+    #[error("triangle {index} is invalid: {reason}")]
+    BadTriangle {
+        /// Which triangle.
+        index: usize,
+        /// Why.
+        reason: String,
+    },
+    /// A mesh edge has zero rest length.
+    #[error("edge ({i}, {j}) has zero rest length")]
+    ZeroLengthEdge {
+        /// First particle.
+        i: usize,
+        /// Second particle.
+        j: usize,
+    },
+    /// The rest points do not span a surface (all collinear) or no mesh could be built.
+    #[error("cannot triangulate the rest points: {reason}")]
+    Triangulation {
+        /// Why.
+        reason: String,
+    },
+    /// A parameter is outside its valid range.
+    #[error("{name} = {value} is out of range: {range}")]
+    OutOfRange {
+        /// Parameter name.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// The valid range, in words.
+        range: &'static str,
+    },
+    /// A gripper patch cannot define a rigid pose.
+    #[error("patch {patch} is degenerate: {reason}")]
+    DegeneratePatch {
+        /// Index of the patch.
+        patch: usize,
+        /// Why.
+        reason: String,
+    },
+    /// A 4x4 matrix is not a rigid transform.
+    #[error("{what} is not a rigid transform (SE(3)): {reason}")]
+    NotRigid {
+        /// Which argument.
+        what: String,
+        /// Why.
+        reason: String,
+    },
+    /// A line of sight is not usable (zero or pointing backwards).
+    #[error("line of sight {index} is invalid: {reason}")]
+    BadRay {
+        /// Which ray.
+        index: usize,
+        /// Why.
+        reason: &'static str,
+    },
+    /// Nothing constrains the shape.
+    #[error("{0}")]
+    Underdetermined(String),
+}
+
+/// Shorthand for results of the core.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Checks that every value is finite, naming the argument otherwise.
+pub(crate) fn check_finite(
+    what: &'static str,
+    values: impl IntoIterator<Item = f64>,
+) -> Result<()> {
+    match values.into_iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Error::NonFinite { what, index }),
+        None => Ok(()),
+    }
+}
+
+/// Checks that ids are in `0..n` and unique; returns them as `u32`.
+pub(crate) fn check_ids(what: &'static str, ids: &[usize], n: usize) -> Result<()> {
+    let mut seen = vec![false; n];
+    for &id in ids {
+        if id >= n {
+            return Err(Error::IdOutOfRange {
+                what,
+                id: id as i64,
+                n,
+            });
+        }
+        if std::mem::replace(&mut seen[id], true) {
+            return Err(Error::RepeatedId { what, id });
+        }
+    }
+    Ok(())
+}

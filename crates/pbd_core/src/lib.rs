@@ -1,0 +1,54 @@
+//! # pbd_core — the particle engine of shapeservo
+//!
+//! A deformable sheet is a system of n particles x_i ∈ ℝ³ (camera frame,
+//! metres) with a *template*: a rest shape x^r, a mesh and distance
+//! constraints (Aranda et al., "Monocular visual shape tracking and servoing
+//! for isometrically deforming objects", IROS 2020, section III).
+//!
+//! ## Deformation law, eq. (1)-(2)
+//! Every constraint ij keeps g_ij = |x_i - x_j| - l_ij = 0, with l_ij the rest
+//! distance. A projection moves both particles along their joining line:
+//!
+//! ```text
+//! Δx_i = -s_ij α (|x_i - x_j| - l_ij) (x_i - x_j)/|x_i - x_j|,   Δx_j = -Δx_i
+//! ```
+//!
+//! with α = 0.5 (equal masses), s_ij = 1 on mesh edges (A-constraints) and
+//! s_ij = β ∈ (0, 1] between second-order neighbours (B-constraints,
+//! bending). Constraints are coloured into vertex-disjoint groups
+//! ([`constraints::greedy_colouring`]); one group is projected in parallel.
+//!
+//! ## Reprojection, eq. (3)
+//! A visible particle with unit line of sight l_i is moved to the foot of
+//! its perpendicular on that line: x_i ← l_i l_iᵀ x_i.
+//!
+//! ## Tracking, Algorithm 1
+//! From the previous shape, repeat: x̂ = x + (1-μ)v; reproject the visible
+//! particles; solverIters times project every constraint and pin the known
+//! (gripped) particles; v = x̂ - x; x = x̂; until RMS(v) ≤ ε or maxIters.
+//! A shape behind the camera is mirrored. See [`tracker::Tracker`]; the first
+//! frame starts from the maximum-depth shape of [`init`].
+//!
+//! ## Control, Algorithm 2
+//! Feasible Shape Interpolation x^pred = x^tr + λ(x^des - x^tr) followed by
+//! constraint projection (or x^pred = x^des when RMS(x^tr - x^des) < ε_c);
+//! then for each gripper the Procrustes fit (see [`procrustes`]) of its
+//! patch to x^pred, the pose error (t, θu) of that target relative to the
+//! current end-effector pose ([`se3`]) and its linear saturation.
+
+#![warn(missing_docs)]
+
+pub mod constraints;
+pub mod control;
+pub mod error;
+pub mod init;
+pub mod procrustes;
+pub mod se3;
+pub mod template;
+pub mod tracker;
+
+pub use constraints::Constraints;
+pub use control::{ControlParams, GripperCommand, Patch, ShapeController};
+pub use error::{Error, Result};
+pub use template::{Template, Vec3};
+pub use tracker::{KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};

@@ -1,0 +1,265 @@
+//! The template: rest shape, mesh and the two families of distance constraints.
+//!
+//! A-constraints are the unique edges of the mesh (strength 1); B-constraints
+//! join second-order neighbours, i.e. two particles that share a mesh neighbour
+//! but are not joined by an A edge (strength β, the resistance to bending).
+
+use std::collections::{BTreeSet, HashSet};
+
+use nalgebra::{Matrix3, Point2, Vector3};
+
+use crate::error::{check_finite, Error, Result};
+
+/// One particle position in metres.
+pub type Vec3 = Vector3<f64>;
+
+/// Rest shape, triangle mesh and constraint graph of a deformable object.
+#[derive(Debug, Clone)]
+pub struct Template {
+    rest: Vec<Vec3>,
+    triangles: Vec<[usize; 3]>,
+    edges_a: Vec<[usize; 2]>,
+    edges_b: Vec<[usize; 2]>,
+    bending: f64,
+}
+
+impl Template {
+    /// Builds a template from rest points (metres) and triangles.
+    ///
+    /// Fails on fewer than 3 particles, non-finite or duplicate rest points,
+    /// triangles with bad indices, zero-length edges and β outside (0, 1].
+    pub fn new(rest: Vec<Vec3>, triangles: Vec<[usize; 3]>, bending: f64) -> Result<Self> {
+        check_bending(bending)?;
+        check_rest(&rest)?;
+        check_triangles(&triangles, rest.len())?;
+        let edges_a = unique_edges(&triangles);
+        for &[i, j] in &edges_a {
+            if (rest[i] - rest[j]).norm() <= f64::EPSILON {
+                return Err(Error::ZeroLengthEdge { i, j });
+            }
+        }
+        let edges_b = second_order_edges(rest.len(), &edges_a);
+        Ok(Self {
+            rest,
+            triangles,
+            edges_a,
+            edges_b,
+            bending,
+        })
+    }
+
+    /// Builds a template from rest points alone: Delaunay triangulation (the
+    /// `delaunator` crate) of the points projected on their best-fit plane.
+    pub fn from_points(rest: Vec<Vec3>, bending: f64) -> Result<Self> {
+        check_rest(&rest)?;
+        let flat = project_on_best_fit_plane(&rest);
+        let pts: Vec<delaunator::Point> = flat
+            .iter()
+            .map(|p| delaunator::Point { x: p.x, y: p.y })
+            .collect();
+        let tri = delaunator::triangulate(&pts);
+        if tri.triangles.is_empty() {
+            return Err(Error::Triangulation {
+                reason: "the points are collinear".into(),
+            });
+        }
+        let triangles = tri
+            .triangles
+            .chunks_exact(3)
+            .map(|t| [t[0], t[1], t[2]])
+            .collect();
+        Self::new(rest, triangles, bending)
+    }
+
+    /// A flat rows x cols grid of `width` x `height` metres in the plane z = 0,
+    /// centred on the origin; particle `r * cols + c` sits at row r, column c
+    /// (x grows with c, y with r). Cells are split along alternating diagonals.
+    pub fn grid(rows: usize, cols: usize, width: f64, height: f64, bending: f64) -> Result<Self> {
+        if rows < 2 || cols < 2 {
+            return Err(Error::TooFewParticles { got: rows * cols });
+        }
+        for (name, value) in [("width", width), ("height", height)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(Error::OutOfRange {
+                    name,
+                    value,
+                    range: "a finite length > 0 m",
+                });
+            }
+        }
+        let (dx, dy) = (width / (cols - 1) as f64, height / (rows - 1) as f64);
+        let rest = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .map(|(r, c)| {
+                Vec3::new(
+                    c as f64 * dx - width / 2.0,
+                    r as f64 * dy - height / 2.0,
+                    0.0,
+                )
+            })
+            .collect();
+        let mut triangles = Vec::with_capacity(2 * (rows - 1) * (cols - 1));
+        for r in 0..rows - 1 {
+            for c in 0..cols - 1 {
+                let (a, b) = (r * cols + c, r * cols + c + 1);
+                let (d, e) = (a + cols, b + cols);
+                if (r + c) % 2 == 0 {
+                    triangles.extend([[a, b, e], [a, e, d]]);
+                } else {
+                    triangles.extend([[a, b, d], [b, e, d]]);
+                }
+            }
+        }
+        Self::new(rest, triangles, bending)
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Always false: a template has at least 3 particles.
+    pub fn is_empty(&self) -> bool {
+        self.rest.is_empty()
+    }
+
+    /// Rest positions (metres).
+    pub fn rest(&self) -> &[Vec3] {
+        &self.rest
+    }
+
+    /// Mesh triangles.
+    pub fn triangles(&self) -> &[[usize; 3]] {
+        &self.triangles
+    }
+
+    /// A-constraints: unique mesh edges, `i < j`, sorted.
+    pub fn edges_a(&self) -> &[[usize; 2]] {
+        &self.edges_a
+    }
+
+    /// B-constraints: second-order neighbours that are not A edges, `i < j`, sorted.
+    pub fn edges_b(&self) -> &[[usize; 2]] {
+        &self.edges_b
+    }
+
+    /// β, the strength of the B-constraints.
+    pub fn bending(&self) -> f64 {
+        self.bending
+    }
+
+    /// A copy with another β (same mesh).
+    pub fn with_bending(&self, bending: f64) -> Result<Self> {
+        check_bending(bending)?;
+        Ok(Self {
+            bending,
+            ..self.clone()
+        })
+    }
+}
+
+/// β must lie in (0, 1].
+pub(crate) fn check_bending(bending: f64) -> Result<()> {
+    if bending > 0.0 && bending <= 1.0 {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            name: "bending (beta)",
+            value: bending,
+            range: "(0, 1]",
+        })
+    }
+}
+
+fn check_rest(rest: &[Vec3]) -> Result<()> {
+    if rest.len() < 3 {
+        return Err(Error::TooFewParticles { got: rest.len() });
+    }
+    check_finite("rest points", rest.iter().flat_map(|p| p.iter().copied()))?;
+    let mut order: Vec<usize> = (0..rest.len()).collect();
+    order.sort_by(|&a, &b| {
+        rest[a]
+            .as_slice()
+            .partial_cmp(rest[b].as_slice())
+            .expect("finite")
+    });
+    for w in order.windows(2) {
+        if rest[w[0]] == rest[w[1]] {
+            return Err(Error::DuplicateRestPoint {
+                i: w[0].min(w[1]),
+                j: w[0].max(w[1]),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_triangles(triangles: &[[usize; 3]], n: usize) -> Result<()> {
+    if triangles.is_empty() {
+        return Err(Error::BadTriangle {
+            index: 0,
+            reason: "the mesh has no triangles".into(),
+        });
+    }
+    for (index, t) in triangles.iter().enumerate() {
+        if let Some(&v) = t.iter().find(|&&v| v >= n) {
+            let reason = format!("vertex {v} is out of range for {n} particles");
+            return Err(Error::BadTriangle { index, reason });
+        }
+        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
+            let reason = format!("repeated vertex in {t:?}");
+            return Err(Error::BadTriangle { index, reason });
+        }
+    }
+    Ok(())
+}
+
+fn unique_edges(triangles: &[[usize; 3]]) -> Vec<[usize; 2]> {
+    let set: BTreeSet<[usize; 2]> = triangles
+        .iter()
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .map(|(a, b)| [a.min(b), a.max(b)])
+        .collect();
+    set.into_iter().collect()
+}
+
+fn second_order_edges(n: usize, edges_a: &[[usize; 2]]) -> Vec<[usize; 2]> {
+    let mut neighbours = vec![Vec::new(); n];
+    for &[i, j] in edges_a {
+        neighbours[i].push(j);
+        neighbours[j].push(i);
+    }
+    let a_set: HashSet<[usize; 2]> = edges_a.iter().copied().collect();
+    let mut b_set = BTreeSet::new();
+    for around in &neighbours {
+        for (k, &i) in around.iter().enumerate() {
+            for &j in &around[k + 1..] {
+                let e = [i.min(j), i.max(j)];
+                if !a_set.contains(&e) {
+                    b_set.insert(e);
+                }
+            }
+        }
+    }
+    b_set.into_iter().collect()
+}
+
+/// 2D coordinates of the points in their least-squares plane (principal axes).
+fn project_on_best_fit_plane(points: &[Vec3]) -> Vec<Point2<f64>> {
+    let centroid = points.iter().sum::<Vec3>() / points.len() as f64;
+    let scatter: Matrix3<f64> = points
+        .iter()
+        .map(|p| (p - centroid) * (p - centroid).transpose())
+        .sum();
+    let eig = scatter.symmetric_eigen();
+    let mut axes: Vec<usize> = (0..3).collect();
+    axes.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let (u, v) = (
+        eig.eigenvectors.column(axes[0]),
+        eig.eigenvectors.column(axes[1]),
+    );
+    points
+        .iter()
+        .map(|p| Point2::new((p - centroid).dot(&u), (p - centroid).dot(&v)))
+        .collect()
+}

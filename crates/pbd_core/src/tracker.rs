@@ -1,0 +1,367 @@
+//! Shape tracking, Algorithm 1 (improved Particle-SfT), and the from-scratch
+//! inference of the first frame.
+
+use nalgebra::Vector3;
+
+use crate::constraints::Constraints;
+use crate::error::{check_finite, check_ids, Error, Result};
+use crate::init::max_depth_start;
+use crate::template::{Template, Vec3};
+
+/// Parameters of Algorithm 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerParams {
+    /// maxIters: iteration budget per frame.
+    pub max_iters: usize,
+    /// solverIters: passes of the deformation constraints per iteration.
+    pub solver_iters: usize,
+    /// ε: stop when RMS(v) ≤ ε (metres).
+    pub eps_m: f64,
+    /// μ in [0, 1): damping of the particle velocities.
+    pub damping: f64,
+}
+
+impl Default for TrackerParams {
+    /// The paper's values (section IV-A).
+    fn default() -> Self {
+        Self {
+            max_iters: 2000,
+            solver_iters: 2,
+            eps_m: 1e-5,
+            damping: 0.2,
+        }
+    }
+}
+
+impl TrackerParams {
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<()> {
+        if self.max_iters == 0 {
+            return Err(Error::OutOfRange {
+                name: "max_iters",
+                value: 0.0,
+                range: ">= 1",
+            });
+        }
+        if self.solver_iters == 0 {
+            return Err(Error::OutOfRange {
+                name: "solver_iters",
+                value: 0.0,
+                range: ">= 1",
+            });
+        }
+        if !(self.eps_m.is_finite() && self.eps_m >= 0.0) {
+            return Err(Error::OutOfRange {
+                name: "eps",
+                value: self.eps_m,
+                range: "finite, >= 0 m",
+            });
+        }
+        if !(0.0..1.0).contains(&self.damping) {
+            return Err(Error::OutOfRange {
+                name: "damping",
+                value: self.damping,
+                range: "[0, 1)",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The image evidence of one frame: visible particles and their unit lines of sight.
+#[derive(Debug, Clone, Default)]
+pub struct Observations {
+    ids: Vec<usize>,
+    rays: Vec<Vec3>,
+}
+
+impl Observations {
+    /// Validates ids (in range, unique) and rays (finite, non-zero, in front of
+    /// the camera: z > 0) and normalises the rays.
+    pub fn new(ids: Vec<usize>, rays: Vec<Vec3>, n_particles: usize) -> Result<Self> {
+        if ids.len() != rays.len() {
+            return Err(Error::ShapeMismatch {
+                what: "lines of sight",
+                expected: ids.len(),
+                got: rays.len(),
+            });
+        }
+        check_ids("visible ids", &ids, n_particles)?;
+        check_finite(
+            "lines of sight",
+            rays.iter().flat_map(|r| r.iter().copied()),
+        )?;
+        let mut unit = Vec::with_capacity(rays.len());
+        for (index, r) in rays.iter().enumerate() {
+            let norm = r.norm();
+            if norm < 1e-12 {
+                return Err(Error::BadRay {
+                    index,
+                    reason: "zero-length direction",
+                });
+            }
+            if r.z <= 0.0 {
+                return Err(Error::BadRay {
+                    index,
+                    reason: "points behind the camera (z <= 0)",
+                });
+            }
+            unit.push(r / norm);
+        }
+        Ok(Self { ids, rays: unit })
+    }
+
+    /// Visible particle ids.
+    pub fn ids(&self) -> &[usize] {
+        &self.ids
+    }
+
+    /// Unit lines of sight, camera frame.
+    pub fn rays(&self) -> &[Vec3] {
+        &self.rays
+    }
+
+    /// Number of visible particles.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// True when no particle is visible.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+}
+
+/// Particles whose positions are known (held by grippers), camera frame, metres.
+#[derive(Debug, Clone, Default)]
+pub struct KnownPoints {
+    ids: Vec<usize>,
+    points: Vec<Vec3>,
+}
+
+impl KnownPoints {
+    /// Validates ids (in range, unique) and points (finite).
+    pub fn new(ids: Vec<usize>, points: Vec<Vec3>, n_particles: usize) -> Result<Self> {
+        if ids.len() != points.len() {
+            return Err(Error::ShapeMismatch {
+                what: "known points",
+                expected: ids.len(),
+                got: points.len(),
+            });
+        }
+        check_ids("known ids", &ids, n_particles)?;
+        check_finite(
+            "known points",
+            points.iter().flat_map(|p| p.iter().copied()),
+        )?;
+        Ok(Self { ids, points })
+    }
+
+    /// Known particle ids.
+    pub fn ids(&self) -> &[usize] {
+        &self.ids
+    }
+
+    /// Their positions.
+    pub fn points(&self) -> &[Vec3] {
+        &self.points
+    }
+
+    /// Number of known particles.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// True when none is known.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    fn pin(&self, x: &mut [Vec3]) {
+        for (&i, p) in self.ids.iter().zip(&self.points) {
+            x[i] = *p; // Alg. 1 l.7
+        }
+    }
+}
+
+/// What one call of the tracker did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackOutcome {
+    /// Iterations used.
+    pub iterations: usize,
+    /// RMS(v) of the last iteration, metres.
+    pub residual_m: f64,
+    /// RMS(v) ≤ ε was reached within maxIters.
+    pub converged: bool,
+    /// The shape was behind the camera and was mirrored through the centre (Alg. 1 l.13-14).
+    pub flipped: bool,
+}
+
+/// Algorithm 1 with its workspace: the current shape, x̂ and v are
+/// allocated once, so a tracking call does not allocate.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    constraints: Constraints,
+    rest: Vec<Vec3>,
+    params: TrackerParams,
+    work: Workspace,
+}
+
+/// The particle state of Algorithm 1: x, x̂ and v.
+#[derive(Debug, Clone)]
+struct Workspace {
+    shape: Vec<Vec3>,
+    predicted: Vec<Vec3>,
+    velocity: Vec<Vec3>,
+}
+
+impl Tracker {
+    /// A tracker for the template, starting from its rest shape.
+    pub fn new(template: &Template, params: TrackerParams) -> Result<Self> {
+        params.validate()?;
+        let n = template.len();
+        Ok(Self {
+            constraints: Constraints::from_template(template),
+            rest: template.rest().to_vec(),
+            params,
+            work: Workspace {
+                shape: template.rest().to_vec(),
+                predicted: vec![Vector3::zeros(); n],
+                velocity: vec![Vector3::zeros(); n],
+            },
+        })
+    }
+
+    /// The current (last tracked) shape.
+    pub fn shape(&self) -> &[Vec3] {
+        &self.work.shape
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> TrackerParams {
+        self.params
+    }
+
+    /// The coloured constraints.
+    pub fn constraints(&self) -> &Constraints {
+        &self.constraints
+    }
+
+    /// Replaces the stored shape (the warm start of the next frame).
+    pub fn reset(&mut self, shape: &[Vec3]) -> Result<()> {
+        let n = self.rest.len();
+        if shape.len() != n {
+            return Err(Error::ShapeMismatch {
+                what: "shape",
+                expected: n,
+                got: shape.len(),
+            });
+        }
+        check_finite("shape", shape.iter().flat_map(|p| p.iter().copied()))?;
+        self.work.shape.copy_from_slice(shape);
+        Ok(())
+    }
+
+    /// Algorithm 1: warm-started from the stored shape, pulled onto the lines
+    /// of sight, held to the template and pinned at the known particles.
+    pub fn track(&mut self, obs: &Observations, known: &KnownPoints) -> Result<TrackOutcome> {
+        self.check_sizes(obs, known)?;
+        let p = self.params;
+        Ok(self.work.iterate(&self.constraints, obs, known, &p))
+    }
+
+    /// Standard Particle-SfT for the first frame, with no previous shape:
+    /// starts from the maximum-depth shape (see [`crate::init`]) and runs the
+    /// iterations of Algorithm 1 under `params` (typically a larger budget
+    /// and a smaller ε than per-frame tracking).
+    pub fn infer_from_scratch(
+        &mut self,
+        obs: &Observations,
+        known: &KnownPoints,
+        params: &TrackerParams,
+    ) -> Result<TrackOutcome> {
+        params.validate()?;
+        self.check_sizes(obs, known)?;
+        let start = max_depth_start(&self.rest, obs, known)?;
+        self.work.shape.copy_from_slice(&start);
+        Ok(self.work.iterate(&self.constraints, obs, known, params))
+    }
+
+    fn check_sizes(&self, obs: &Observations, known: &KnownPoints) -> Result<()> {
+        let n = self.rest.len();
+        let too_big = obs.ids.iter().chain(&known.ids).find(|&&i| i >= n);
+        match too_big {
+            Some(&id) => Err(Error::IdOutOfRange {
+                what: "particle ids",
+                id: id as i64,
+                n,
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Workspace {
+    /// The iteration loop of Algorithm 1. Allocation-free.
+    fn iterate(
+        &mut self,
+        constraints: &Constraints,
+        obs: &Observations,
+        known: &KnownPoints,
+        params: &TrackerParams,
+    ) -> TrackOutcome {
+        let keep = 1.0 - params.damping;
+        self.velocity.fill(Vector3::zeros()); // Alg. 1 l.1
+        let mut outcome = TrackOutcome {
+            iterations: 0,
+            residual_m: f64::INFINITY,
+            converged: false,
+            flipped: false,
+        };
+        while outcome.iterations < params.max_iters {
+            for ((p, x), v) in self
+                .predicted
+                .iter_mut()
+                .zip(&self.shape)
+                .zip(&self.velocity)
+            {
+                *p = x + v * keep; // l.3
+            }
+            for (&i, l) in obs.ids.iter().zip(&obs.rays) {
+                self.predicted[i] = l * l.dot(&self.predicted[i]); // l.4, eq. (3)
+            }
+            for _ in 0..params.solver_iters {
+                constraints.project(&mut self.predicted); // l.6, eq. (2)
+                known.pin(&mut self.predicted); // l.7
+            }
+            let mut sum_sq = 0.0;
+            for ((x, v), p) in self
+                .shape
+                .iter_mut()
+                .zip(&mut self.velocity)
+                .zip(&self.predicted)
+            {
+                *v = p - *x; // l.9
+                sum_sq += v.norm_squared();
+                *x = *p; // l.10
+            }
+            outcome.iterations += 1;
+            outcome.residual_m = (sum_sq / self.shape.len() as f64).sqrt();
+            if outcome.residual_m <= params.eps_m {
+                outcome.converged = true;
+                break;
+            }
+        }
+        outcome.flipped = known.is_empty() && self.flip_if_behind();
+        outcome
+    }
+
+    /// Alg. 1 l.13-14: a shape whose centroid is behind the camera is mirrored.
+    fn flip_if_behind(&mut self) -> bool {
+        let mean_z = self.shape.iter().map(|p| p.z).sum::<f64>() / self.shape.len() as f64;
+        if mean_z < 0.0 {
+            self.shape.iter_mut().for_each(|p| *p = -*p);
+        }
+        mean_z < 0.0
+    }
+}

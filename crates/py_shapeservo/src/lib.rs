@@ -1,0 +1,27 @@
+//! `shapeservo._core`: the thin pyo3 layer over `pbd_core`. It converts numpy
+//! arrays, releases the GIL around the heavy calls, and maps core errors onto
+//! `shapeservo.errors.ShapeServoError`. Nothing else lives here.
+
+mod control;
+mod convert;
+mod template;
+mod tracker;
+
+use pyo3::prelude::*;
+
+/// The compiled core of shapeservo.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add(
+        "PARALLEL_THRESHOLD",
+        pbd_core::constraints::PARALLEL_THRESHOLD,
+    )?;
+    m.add_class::<template::TemplateCore>()?;
+    m.add_class::<tracker::TrackerCore>()?;
+    m.add_class::<control::ControllerCore>()?;
+    m.add_function(wrap_pyfunction!(control::rigid_fit, m)?)?;
+    m.add_function(wrap_pyfunction!(control::pose_error, m)?)?;
+    m.add_function(wrap_pyfunction!(control::from_pose_error, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,129 @@
+//! `TrackerCore`: Algorithm 1 and the from-scratch inference.
+
+use numpy::{PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pbd_core::{KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};
+use pyo3::prelude::*;
+
+use crate::convert::{ids, points, points_to_py, run};
+use crate::template::TemplateCore;
+
+/// The result tuple handed to Python: (shape, iterations, residual_m, converged, flipped).
+type Outcome<'py> = (Bound<'py, PyArray2<f64>>, usize, f64, bool, bool);
+
+/// Algorithm 1 with its workspace (see `shapeservo.ShapeTracker`).
+#[pyclass(module = "shapeservo._core")]
+pub struct TrackerCore {
+    inner: Tracker,
+}
+
+#[pymethods]
+impl TrackerCore {
+    #[new]
+    #[pyo3(signature = (template, *, max_iters, solver_iters, eps, damping))]
+    fn new(
+        template: &TemplateCore,
+        max_iters: usize,
+        solver_iters: usize,
+        eps: f64,
+        damping: f64,
+    ) -> PyResult<Self> {
+        let params = TrackerParams {
+            max_iters,
+            solver_iters,
+            eps_m: eps,
+            damping,
+        };
+        let inner = Tracker::new(&template.inner, params).map_err(crate::convert::CoreError)?;
+        Ok(Self { inner })
+    }
+
+    /// One frame of Algorithm 1, warm-started from the stored shape.
+    #[allow(clippy::too_many_arguments)]
+    fn track<'py>(
+        &mut self,
+        py: Python<'py>,
+        ids: PyReadonlyArray1<'_, i64>,
+        rays: PyReadonlyArray2<'_, f64>,
+        known_ids: PyReadonlyArray1<'_, i64>,
+        known_points: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Outcome<'py>> {
+        let (obs, known) = self.inputs(&ids, &rays, &known_ids, &known_points)?;
+        let tracker = &mut self.inner;
+        let out = run(py, || tracker.track(&obs, &known))?;
+        Ok(self.outcome(py, out))
+    }
+
+    /// From-scratch inference (no previous shape), with its own budget and ε.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (ids, rays, known_ids, known_points, *, max_iters, eps))]
+    fn infer<'py>(
+        &mut self,
+        py: Python<'py>,
+        ids: PyReadonlyArray1<'_, i64>,
+        rays: PyReadonlyArray2<'_, f64>,
+        known_ids: PyReadonlyArray1<'_, i64>,
+        known_points: PyReadonlyArray2<'_, f64>,
+        max_iters: usize,
+        eps: f64,
+    ) -> PyResult<Outcome<'py>> {
+        let (obs, known) = self.inputs(&ids, &rays, &known_ids, &known_points)?;
+        let params = TrackerParams {
+            max_iters,
+            eps_m: eps,
+            ..self.inner.params()
+        };
+        let tracker = &mut self.inner;
+        let out = run(py, || tracker.infer_from_scratch(&obs, &known, &params))?;
+        Ok(self.outcome(py, out))
+    }
+
+    /// Replaces the stored shape.
+    fn reset(&mut self, shape: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+        let shape = points(&shape, "shape")?;
+        self.inner
+            .reset(&shape)
+            .map_err(|e| crate::convert::CoreError(e).into())
+    }
+
+    /// The stored shape (N, 3).
+    #[getter]
+    fn shape<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        points_to_py(py, self.inner.shape())
+    }
+}
+
+impl TrackerCore {
+    fn inputs(
+        &self,
+        vis_ids: &PyReadonlyArray1<'_, i64>,
+        rays: &PyReadonlyArray2<'_, f64>,
+        known_ids: &PyReadonlyArray1<'_, i64>,
+        known_points: &PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<(Observations, KnownPoints)> {
+        let n = self.inner.shape().len();
+        let obs = Observations::new(
+            ids(vis_ids, "visible ids", n)?,
+            points(rays, "lines of sight")?,
+            n,
+        );
+        let known = KnownPoints::new(
+            ids(known_ids, "known ids", n)?,
+            points(known_points, "known points")?,
+            n,
+        );
+        Ok((
+            obs.map_err(crate::convert::CoreError)?,
+            known.map_err(crate::convert::CoreError)?,
+        ))
+    }
+
+    fn outcome<'py>(&self, py: Python<'py>, out: TrackOutcome) -> Outcome<'py> {
+        (
+            points_to_py(py, self.inner.shape()),
+            out.iterations,
+            out.residual_m,
+            out.converged,
+            out.flipped,
+        )
+    }
+}

@@ -1,0 +1,27 @@
+"""shapeservo: monocular visual shape tracking and servoing of isometrically deforming objects.
+
+The heavy work (constraint projection, Algorithm 1, Algorithm 2 maths,
+Procrustes) runs in the Rust extension ``shapeservo._core``; this package
+holds the camera, the matching, the robots and the loops around it.
+"""
+
+from shapeservo._core import __version__
+from shapeservo.camera import Camera
+from shapeservo.control import ControlStep, Patch, ShapeController
+from shapeservo.errors import IkError, ShapeServoError, TrackingDivergedError
+from shapeservo.template import Template
+from shapeservo.tracker import ShapeTracker, TrackResult
+
+__all__ = [
+    "Camera",
+    "ControlStep",
+    "IkError",
+    "Patch",
+    "ShapeController",
+    "ShapeServoError",
+    "ShapeTracker",
+    "Template",
+    "TrackResult",
+    "TrackingDivergedError",
+    "__version__",
+]

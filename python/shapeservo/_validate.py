@@ -1,0 +1,64 @@
+"""Input checks shared by the public classes: every failure is a ShapeServoError naming the argument."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from shapeservo.errors import ShapeServoError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def float_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatArray:
+    """`value` as a C-contiguous float64 array of `shape` (None: any size), finite."""
+    arr = np.asarray(value)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise ShapeServoError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    if arr.dtype == np.bool_:
+        raise ShapeServoError(f"{name} must be a real numeric array, got dtype bool")
+    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+        wanted = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ShapeServoError(f"{name} must have shape {wanted}, got {arr.shape}")
+    out = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(out)):
+        bad = int(np.flatnonzero(~np.isfinite(out.ravel()))[0])
+        raise ShapeServoError(f"{name} contains a non-finite value (NaN or inf) at flat index {bad}")
+    return out
+
+
+def points(name: str, value: Any, n: int | None = None) -> FloatArray:
+    """An (N, 3) float64 array of finite points (N == n when given)."""
+    return float_array(name, value, (n, 3))
+
+
+def id_array(name: str, value: Any, n_particles: int) -> IntArray:
+    """A 1-D int64 array of unique particle ids in [0, n_particles)."""
+    arr = np.asarray(value)
+    if arr.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if arr.ndim != 1:
+        raise ShapeServoError(f"{name} must be a 1-D array of particle ids, got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer) or arr.dtype == np.bool_:
+        raise ShapeServoError(f"{name} must be integer particle ids, got dtype {arr.dtype}")
+    ids = arr.astype(np.int64)
+    bad = ids[(ids < 0) | (ids >= n_particles)]
+    if bad.size:
+        raise ShapeServoError(
+            f"{name}: particle id {int(bad[0])} is out of range for a template of {n_particles} particles"
+        )
+    uniq, counts = np.unique(ids, return_counts=True)
+    if np.any(counts > 1):
+        raise ShapeServoError(f"{name}: particle id {int(uniq[counts > 1][0])} appears more than once")
+    return ids
+
+
+def transforms(name: str, value: Any) -> FloatArray:
+    """An (M, 4, 4) stack of homogeneous transforms (a single (4, 4) is promoted)."""
+    arr = np.asarray(value)
+    if arr.ndim == 2:
+        arr = arr[None]
+    return float_array(name, arr, (None, 4, 4))

@@ -1,0 +1,89 @@
+"""A calibrated pinhole camera with optional OpenCV lens distortion."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from shapeservo._validate import FloatArray, float_array, points
+from shapeservo.errors import ShapeServoError
+
+_DIST_LENGTHS = (4, 5, 8, 12, 14)
+
+
+class Camera:
+    """Intrinsics K (3x3, pixels), OpenCV distortion coefficients and image size.
+
+    Args:
+        K: camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
+        dist: None or 4, 5, 8, 12 or 14 OpenCV distortion coefficients.
+        size: (width, height) in pixels, or None when unknown.
+    """
+
+    def __init__(self, K: object, dist: object | None = None, size: tuple[int, int] | None = None) -> None:
+        k = float_array("K", K, (3, 3))
+        if abs(np.linalg.det(k)) < 1e-12 or k[0, 0] <= 0 or k[1, 1] <= 0:
+            raise ShapeServoError(f"K is singular or has non-positive focal lengths: {k.tolist()}")
+        if not np.allclose(k[2], [0.0, 0.0, 1.0]) or k[1, 0] != 0:
+            raise ShapeServoError(f"K must be upper triangular with last row [0, 0, 1], got {k.tolist()}")
+        self.K: FloatArray = k
+        self.K_inv: FloatArray = np.linalg.inv(k)
+        self.dist: FloatArray | None = None
+        if dist is not None:
+            d = float_array("dist", np.ravel(np.asarray(dist)), (None,))
+            if len(d) not in _DIST_LENGTHS:
+                raise ShapeServoError(f"dist must have {_DIST_LENGTHS} coefficients, got {len(d)}")
+            self.dist = d if np.any(d != 0) else None
+        self.size: tuple[int, int] | None = None
+        if size is not None:
+            w, h = (int(v) for v in size)
+            if w <= 0 or h <= 0:
+                raise ShapeServoError(f"size must be (width, height) > 0, got {size}")
+            self.size = (w, h)
+
+    @classmethod
+    def pinhole(cls, f_px: float, width: int, height: int) -> Camera:
+        """An ideal camera with focal length f_px and the principal point at the image centre."""
+        K = [[f_px, 0.0, width / 2.0], [0.0, f_px, height / 2.0], [0.0, 0.0, 1.0]]
+        return cls(K, size=(width, height))
+
+    def __repr__(self) -> str:
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        return f"Camera(fx={fx:.1f}, fy={fy:.1f}, cx={cx:.1f}, cy={cy:.1f}, dist={self.dist is not None}, size={self.size})"
+
+    def normalized(self, pixels: object) -> FloatArray:
+        """Undistorted normalized image coordinates (N, 2) of pixels (N, 2)."""
+        px = float_array("pixels", pixels, (None, 2))
+        if self.dist is None:
+            return px @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+        und = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.dist)
+        return und.reshape(-1, 2).astype(np.float64)
+
+    def rays(self, pixels: object) -> FloatArray:
+        """Unit lines of sight (N, 3) in the camera frame through pixels (N, 2)."""
+        xy = self.normalized(pixels)
+        rays = np.column_stack([xy, np.ones(len(xy))])
+        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+    def project(self, points_camera: object) -> FloatArray:
+        """Pixels (N, 2) of points (N, 3) given in the camera frame (metres).
+
+        Raises ShapeServoError for points at or behind the camera (z <= 0).
+        """
+        p = points("points", points_camera)
+        behind = np.flatnonzero(p[:, 2] <= 0)
+        if behind.size:
+            raise ShapeServoError(f"point {int(behind[0])} is at or behind the camera (z = {p[behind[0], 2]:.4g} m)")
+        if self.dist is None:
+            uvw = p @ self.K.T
+            return uvw[:, :2] / uvw[:, 2:]
+        px, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+        return px.reshape(-1, 2).astype(np.float64)
+
+    def in_image(self, pixels: object) -> np.ndarray:
+        """Boolean mask of the pixels inside the image (all True when the size is unknown)."""
+        px = float_array("pixels", pixels, (None, 2))
+        if self.size is None:
+            return np.ones(len(px), dtype=bool)
+        w, h = self.size
+        return (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0) & (px[:, 1] < h)

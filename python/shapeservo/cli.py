@@ -1,0 +1,82 @@
+"""The ``shapeservo`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from shapeservo import __version__
+from shapeservo.errors import ShapeServoError
+
+
+def _eval_sft(args: argparse.Namespace) -> int:
+    from shapeservo.evaluation import eval_sft
+
+    report = eval_sft(args.data, bending=args.beta)
+    print(report.table())
+    if args.out:
+        Path(args.out).write_text(json.dumps(report.to_dict(), indent=2))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from shapeservo.evaluation import eval_tracking
+
+    print(
+        f"Tracking an A4 sheet (10 x 8 particles) bent from flat to curvature {args.curvature} 1/m over "
+        f"{args.frames} frames: {args.visible} random matches per frame, sigma {args.sigma} px, "
+        "two gripped 2 x 2 patches at known positions."
+    )
+    report = eval_tracking(
+        frames=args.frames, visible=args.visible, sigma_px=args.sigma, seed=args.seed, max_curvature=args.curvature
+    )
+    if args.verbose:
+        print(report.table())
+    print(
+        f"RMSE mean {report.mean_rmse_mm:.3f} mm, max {report.max_rmse_mm:.3f} mm; "
+        f"median {report.median_ms:.3f} ms per frame (the paper: about 50 ms)"
+    )
+    if args.out:
+        Path(args.out).write_text(json.dumps(report.to_dict(), indent=2))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="shapeservo", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"shapeservo {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("eval-sft", help="from-scratch Shape-from-Template on a dataset with ground truth")
+    p.add_argument("data", help="NPZ in the Kinect-paper layout (P_gt, q_px, vis, K, units, template_frame)")
+    p.add_argument("--out", help="write the per-frame results as JSON")
+    p.add_argument("--beta", type=float, default=1.0, help="bending strength of the template (default 1)")
+    p.set_defaults(run=_eval_sft)
+
+    p = sub.add_parser("demo", help="track a synthetic bending sheet and print accuracy and speed")
+    p.add_argument("--frames", type=int, default=100)
+    p.add_argument("--visible", type=int, default=3, help="random matches per frame")
+    p.add_argument("--sigma", type=float, default=0.0, help="pixel noise, px")
+    p.add_argument("--curvature", type=float, default=8.0, help="final curvature, 1/m")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="write the per-frame results as JSON")
+    p.add_argument("-v", "--verbose", action="store_true", help="print every frame")
+    p.set_defaults(run=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args))
+    except ShapeServoError as exc:
+        print(f"shapeservo: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

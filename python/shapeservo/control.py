@@ -1,0 +1,118 @@
+"""Shape control (Algorithm 2): Feasible Shape Interpolation and the gripper poses."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from shapeservo import _core
+from shapeservo._validate import FloatArray, IntArray, id_array, points, transforms
+from shapeservo.errors import ShapeServoError
+from shapeservo.template import Template
+
+
+@dataclass(frozen=True)
+class Patch:
+    """A gripped patch: particle ids and their coordinates in the gripper frame (metres)."""
+
+    ids: IntArray
+    points_ee: FloatArray
+
+    @classmethod
+    def from_shape(cls, ids: object, shape: object, camera_from_ee: object) -> Patch:
+        """Records a grasp: the particles' coordinates in the end-effector frame."""
+        pose = transforms("camera_from_ee", camera_from_ee)[0]
+        idx = np.asarray(ids, dtype=np.int64)
+        pts = points("shape", shape)[idx]
+        ee_from_camera = np.linalg.inv(pose)
+        return cls(idx, pts @ ee_from_camera[:3, :3].T + ee_from_camera[:3, 3])
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One step of Algorithm 2.
+
+    Attributes:
+        predicted: the feasible interpolated shape x^pred (n, 3).
+        camera_from_target: per gripper, the Procrustes target pose (m, 4, 4).
+        camera_from_next: per gripper, the next pose after saturation (m, 4, 4).
+        error: per gripper, the pose error (t [m], θu [rad]) of the target (m, 6).
+        snapped: x^pred was set to the desired shape (RMS error below eps_c).
+    """
+
+    predicted: FloatArray
+    camera_from_target: FloatArray
+    camera_from_next: FloatArray
+    error: FloatArray
+    snapped: bool
+
+
+class ShapeController:
+    """Algorithm 2 lines 1-13: FSI, Procrustes target poses, (t, θu) error, saturation.
+
+    Args:
+        template: the object's template (its ``bending`` is used by FSI).
+        patches: one per gripper: a :class:`Patch` or a pair (ids, points_ee).
+        lam: λ in (0, 1), the FSI step toward the desired shape.
+        solver_iters: passes of deformation constraints in FSI.
+        eps_c: RMS distance (m) below which x^pred snaps to the goal.
+        max_step_m, max_step_rad: linear saturation of each gripper's motion per step.
+    """
+
+    def __init__(
+        self,
+        template: Template,
+        patches: Sequence[Patch | tuple[object, object]],
+        *,
+        lam: float = 0.2,
+        solver_iters: int = 1,
+        eps_c: float = 0.02,
+        max_step_m: float = 0.01,
+        max_step_rad: float = 0.05,
+    ) -> None:
+        if not isinstance(template, Template):
+            raise ShapeServoError(f"template must be a shapeservo.Template, got {type(template).__name__}")
+        if len(patches) == 0:
+            raise ShapeServoError("shape control needs at least one patch")
+        self.template = template
+        self.patches = [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
+        if int(solver_iters) < 0:
+            raise ShapeServoError(f"solver_iters = {solver_iters} is out of range: >= 0")
+        self._core = _core.ControllerCore(
+            template._core,
+            [p.ids for p in self.patches],
+            [p.points_ee for p in self.patches],
+            lam=float(lam),
+            solver_iters=int(solver_iters),
+            eps_c=float(eps_c),
+            max_step_m=float(max_step_m),
+            max_step_rad=float(max_step_rad),
+        )
+
+    def step(self, tracked: object, desired: object, camera_from_ee: object) -> ControlStep:
+        """One control step from the tracked and desired shapes and the grippers' poses (m, 4, 4)."""
+        n = self.template.n
+        poses = transforms("camera_from_ee", camera_from_ee)
+        if len(poses) != len(self.patches):
+            raise ShapeServoError(f"camera_from_ee has {len(poses)} poses for {len(self.patches)} patches")
+        out = self._core.step(points("tracked", tracked, n), points("desired", desired, n), poses)
+        return ControlStep(*out)
+
+
+def _as_patch(index: int, patch: Patch | tuple[object, object], n: int) -> Patch:
+    if isinstance(patch, Patch):
+        ids, pts = patch.ids, patch.points_ee
+    else:
+        try:
+            ids, pts = patch
+        except (TypeError, ValueError) as exc:
+            raise ShapeServoError(f"patch {index} must be a Patch or a pair (ids, points_ee)") from exc
+    idx = id_array(f"patch {index} ids", ids, n)
+    pts_arr = points(f"patch {index} points_ee", pts)
+    if len(idx) != len(pts_arr):
+        raise ShapeServoError(f"patch {index} has {len(idx)} ids but {len(pts_arr)} points")
+    if len(idx) < 3:
+        raise ShapeServoError(f"patch {index} is degenerate: fewer than 3 particles ({len(idx)})")
+    return Patch(idx, pts_arr)

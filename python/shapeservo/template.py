@@ -1,0 +1,132 @@
+"""The template: rest shape, mesh and deformation law of the object."""
+
+from __future__ import annotations
+
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from shapeservo import _core
+from shapeservo._validate import FloatArray, IntArray, float_array, points
+from shapeservo.errors import ShapeServoError
+
+_FORMAT = "shapeservo-template-1"
+
+
+class Template:
+    """Rest shape (n x 3, metres), triangle mesh and distance constraints.
+
+    A-constraints are the mesh edges (strength 1), B-constraints join
+    second-order neighbours (strength ``bending`` = β in (0, 1]).
+
+    Args:
+        points: rest positions (n, 3) in metres.
+        triangles: (m, 3) vertex indices; None builds a Delaunay triangulation
+            (the Rust ``delaunator`` crate) of the points projected on their
+            best-fit plane.
+        bending: β, the resistance to bending.
+    """
+
+    def __init__(self, points: object, triangles: object | None = None, *, bending: float = 1.0) -> None:
+        rest = _points_or_raise(points)
+        tri = None if triangles is None else _triangles(triangles)
+        self._core = _core.TemplateCore(rest, tri, float(bending))
+
+    @classmethod
+    def grid(cls, rows: int, cols: int, width: float, height: float, *, bending: float = 1.0) -> Template:
+        """A flat rows x cols grid of width x height metres in z = 0, centred on the origin.
+
+        Particle ``r * cols + c`` is at row r (y) and column c (x).
+        """
+        self = cls.__new__(cls)
+        self._core = _core.TemplateCore.grid(int(rows), int(cols), float(width), float(height), float(bending))
+        return self
+
+    @classmethod
+    def _from_core(cls, core: _core.TemplateCore) -> Template:
+        self = cls.__new__(cls)
+        self._core = core
+        return self
+
+    @property
+    def rest(self) -> FloatArray:
+        """Rest positions (n, 3), metres."""
+        return self._core.rest
+
+    @property
+    def triangles(self) -> IntArray:
+        """Mesh triangles (m, 3)."""
+        return self._core.triangles
+
+    @property
+    def edges_a(self) -> IntArray:
+        """A-constraints: unique mesh edges (k, 2), i < j."""
+        return self._core.edges_a
+
+    @property
+    def edges_b(self) -> IntArray:
+        """B-constraints: second-order neighbours that are not mesh edges (k, 2), i < j."""
+        return self._core.edges_b
+
+    @property
+    def bending(self) -> float:
+        """β, the strength of the B-constraints."""
+        return self._core.bending
+
+    @property
+    def n(self) -> int:
+        """Number of particles."""
+        return len(self.rest)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __repr__(self) -> str:
+        return (
+            f"Template(n={self.n}, triangles={len(self.triangles)}, A={len(self.edges_a)}, "
+            f"B={len(self.edges_b)}, bending={self.bending})"
+        )
+
+    def with_bending(self, bending: float) -> Template:
+        """The same mesh with another β."""
+        return Template(self.rest, self.triangles, bending=bending)
+
+    def save(self, path: str | PathLike[str]) -> Path:
+        """Writes the template as NPZ (rest, triangles, bending); returns the path."""
+        path = Path(path)
+        with path.open("wb") as f:
+            np.savez(f, format=_FORMAT, rest=self.rest, triangles=self.triangles, bending=self.bending)
+        return path
+
+    @classmethod
+    def load(cls, path: str | PathLike[str]) -> Template:
+        """Reads a template written by :meth:`save`."""
+        try:
+            with np.load(Path(path), allow_pickle=False) as data:
+                if str(data.get("format", "")) != _FORMAT:
+                    raise ShapeServoError(f"{path} is not a shapeservo template file (format key missing or wrong)")
+                return cls(data["rest"], data["triangles"], bending=float(data["bending"]))
+        except (OSError, ValueError, KeyError) as exc:
+            if isinstance(exc, ShapeServoError):
+                raise
+            raise ShapeServoError(f"cannot read template file {path}: {exc}") from exc
+
+
+def _points_or_raise(value: object) -> FloatArray:
+    arr = points("points", value)
+    if len(arr) < 3:
+        raise ShapeServoError(f"a template needs at least 3 particles, got {len(arr)}")
+    return arr
+
+
+def _triangles(value: object) -> IntArray:
+    arr = np.asarray(value)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ShapeServoError(f"triangles must have shape (M, 3), got {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        as_float = float_array("triangles", arr, (None, 3))
+        if np.any(as_float != np.round(as_float)):
+            raise ShapeServoError("triangles must hold integer vertex indices")
+        arr = as_float
+    return np.ascontiguousarray(arr, dtype=np.int64)

@@ -1,0 +1,157 @@
+"""Shape tracking (Algorithm 1) and from-scratch Shape-from-Template."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shapeservo import _core
+from shapeservo._validate import FloatArray, IntArray, float_array, id_array, points
+from shapeservo.camera import Camera
+from shapeservo.errors import ShapeServoError
+from shapeservo.template import Template
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame of tracking.
+
+    Attributes:
+        shape: tracked particle positions (n, 3), camera frame, metres.
+        iterations: iterations of Algorithm 1 used.
+        residual: RMS(v) of the last iteration, metres.
+        converged: RMS(v) <= eps was reached within max_iters.
+        flipped: the shape was behind the camera and was mirrored.
+    """
+
+    shape: FloatArray
+    iterations: int
+    residual: float
+    converged: bool
+    flipped: bool = False
+
+
+class ShapeTracker:
+    """Improved Particle-SfT (Aranda et al. 2020, Algorithm 1).
+
+    Each visible particle is pulled onto its line of sight (eq. 3), the
+    template's distance constraints are projected in vertex-disjoint groups
+    (eq. 2) and the gripped particles are pinned to their known positions.
+    :meth:`initialize` infers the first shape from scratch; :meth:`track`
+    warm-starts from the previous one.
+
+    Args:
+        template: the object's template (its ``bending`` is the model's β).
+        camera: gives the lines of sight of the pixels.
+        max_iters, solver_iters, eps, damping: maxIters, solverIters, ε (m) and μ.
+        init_max_iters, init_eps: budget and ε of the from-scratch inference.
+    """
+
+    def __init__(
+        self,
+        template: Template,
+        camera: Camera,
+        *,
+        max_iters: int = 2000,
+        solver_iters: int = 2,
+        eps: float = 1e-5,
+        damping: float = 0.2,
+        init_max_iters: int = 20000,
+        init_eps: float = 1e-7,
+    ) -> None:
+        if not isinstance(template, Template):
+            raise ShapeServoError(f"template must be a shapeservo.Template, got {type(template).__name__}")
+        if not isinstance(camera, Camera):
+            raise ShapeServoError(f"camera must be a shapeservo.Camera, got {type(camera).__name__}")
+        for name, value in (("max_iters", max_iters), ("solver_iters", solver_iters), ("init_max_iters", init_max_iters)):
+            if int(value) < 1:
+                raise ShapeServoError(f"{name} = {value} is out of range: >= 1")
+        if not (np.isfinite(init_eps) and init_eps >= 0):
+            raise ShapeServoError(f"init_eps = {init_eps} is out of range: finite, >= 0 m")
+        self.template = template
+        self.camera = camera
+        self.init_max_iters = int(init_max_iters)
+        self.init_eps = float(init_eps)
+        self._core = _core.TrackerCore(
+            template._core,
+            max_iters=int(max_iters),
+            solver_iters=int(solver_iters),
+            eps=float(eps),
+            damping=float(damping),
+        )
+
+    @property
+    def shape(self) -> FloatArray:
+        """The stored (last tracked) shape (n, 3)."""
+        return self._core.shape
+
+    def reset(self, shape: object) -> None:
+        """Replaces the stored shape, the warm start of the next :meth:`track`."""
+        self._core.reset(points("shape", shape, self.template.n))
+
+    def initialize(
+        self,
+        pixels: object,
+        ids: object,
+        *,
+        known_ids: object | None = None,
+        known_points: object | None = None,
+    ) -> FloatArray:
+        """Infers the shape from scratch (no previous shape), stores and returns it.
+
+        Starts from the maximum-depth shape (each visible particle as deep as
+        the template's distances allow), then iterates Algorithm 1 with
+        ``init_max_iters`` and ``init_eps``. Needs at least 3 visible or known
+        particles that are not on one line.
+        """
+        args = self._inputs(pixels, ids, known_ids, known_points)
+        shape, *_ = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps)
+        return shape
+
+    def initialize_result(
+        self,
+        pixels: object,
+        ids: object,
+        *,
+        known_ids: object | None = None,
+        known_points: object | None = None,
+    ) -> TrackResult:
+        """As :meth:`initialize`, returning the iterations and residual too."""
+        args = self._inputs(pixels, ids, known_ids, known_points)
+        return TrackResult(*self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps))
+
+    def track(
+        self,
+        pixels: object,
+        ids: object,
+        *,
+        known_ids: object | None = None,
+        known_points: object | None = None,
+    ) -> TrackResult:
+        """One frame of Algorithm 1, warm-started from the stored shape.
+
+        Args:
+            pixels: (k, 2) image points of the visible particles (k may be 0).
+            ids: (k,) their particle ids.
+            known_ids, known_points: gripped particles and their positions
+                (camera frame, metres) from the robots' forward kinematics.
+        """
+        return TrackResult(*self._core.track(*self._inputs(pixels, ids, known_ids, known_points)))
+
+    def _inputs(
+        self, pixels: object, ids: object, known_ids: object | None, known_points: object | None
+    ) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
+        n = self.template.n
+        vis = id_array("ids", ids, n)
+        px = float_array("pixels", np.empty((0, 2)) if vis.size == 0 and np.size(pixels) == 0 else pixels, (None, 2))
+        if len(px) != len(vis):
+            raise ShapeServoError(f"pixels and ids differ in length: {len(px)} pixels, {len(vis)} ids")
+        if (known_ids is None) != (known_points is None):
+            raise ShapeServoError("known_ids and known_points must be given together")
+        kid = id_array("known_ids", [] if known_ids is None else known_ids, n)
+        kpt = points("known_points", np.empty((0, 3)) if known_points is None else known_points)
+        if len(kid) != len(kpt):
+            raise ShapeServoError(f"known_ids and known_points differ in length: {len(kid)} ids, {len(kpt)} points")
+        rays = self.camera.rays(px) if len(px) else np.empty((0, 3))
+        return vis, rays, kid, kpt
