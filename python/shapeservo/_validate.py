@@ -15,7 +15,7 @@ IntArray = NDArray[np.int64]
 
 def float_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatArray:
     """`value` as a C-contiguous float64 array of `shape` (None: any size), finite."""
-    arr = np.asarray(value)
+    arr = _asarray(name, value)
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise ShapeServoError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
     if arr.dtype == np.bool_:
@@ -30,6 +30,14 @@ def float_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatAr
     return out
 
 
+def _asarray(name: str, value: Any) -> np.ndarray:
+    """np.asarray, with numpy's errors on ragged or unconvertible input raised as ShapeServoError."""
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ShapeServoError(f"{name} must be a real numeric array: {exc}") from exc
+
+
 def points(name: str, value: Any, n: int | None = None) -> FloatArray:
     """An (N, 3) float64 array of finite points (N == n when given)."""
     return float_array(name, value, (n, 3))
@@ -37,13 +45,19 @@ def points(name: str, value: Any, n: int | None = None) -> FloatArray:
 
 def id_array(name: str, value: Any, n_particles: int) -> IntArray:
     """A 1-D int64 array of unique particle ids in [0, n_particles)."""
-    arr = np.asarray(value)
+    arr = _asarray(name, value)
     if arr.size == 0:
         return np.zeros(0, dtype=np.int64)
     if arr.ndim != 1:
         raise ShapeServoError(f"{name} must be a 1-D array of particle ids, got shape {arr.shape}")
     if not np.issubdtype(arr.dtype, np.integer) or arr.dtype == np.bool_:
         raise ShapeServoError(f"{name} must be integer particle ids, got dtype {arr.dtype}")
+    if np.issubdtype(arr.dtype, np.unsignedinteger) and np.any(arr >= n_particles):
+        # before the cast to int64, which would wrap ids >= 2**63 to negative numbers
+        raise ShapeServoError(
+            f"{name}: particle id {int(arr[arr >= n_particles][0])} is out of range for a template of "
+            f"{n_particles} particles"
+        )
     ids = arr.astype(np.int64)
     bad = ids[(ids < 0) | (ids >= n_particles)]
     if bad.size:
@@ -58,7 +72,7 @@ def id_array(name: str, value: Any, n_particles: int) -> IntArray:
 
 def transforms(name: str, value: Any) -> FloatArray:
     """An (M, 4, 4) stack of homogeneous transforms (a single (4, 4) is promoted)."""
-    arr = np.asarray(value)
+    arr = _asarray(name, value)
     if arr.ndim == 2:
         arr = arr[None]
     return float_array(name, arr, (None, 4, 4))

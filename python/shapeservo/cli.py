@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval-sft", help="from-scratch Shape-from-Template on a dataset with ground truth")
     p.add_argument("data", help="NPZ in the Kinect-paper layout (P_gt, q_px, vis, K, units, template_frame)")
     p.add_argument("--out", help="write the per-frame results as JSON")
-    p.add_argument("--beta", type=float, default=1.0, help="bending strength of the template (default 1)")
+    p.add_argument("--beta", type=float, default=0.3, help="bending strength (beta) of the inference (default 0.3)")
     p.set_defaults(run=_eval_sft)
 
     p = sub.add_parser("demo", help="track a synthetic bending sheet and print accuracy and speed")

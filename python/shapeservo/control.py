@@ -23,9 +23,14 @@ class Patch:
     @classmethod
     def from_shape(cls, ids: object, shape: object, camera_from_ee: object) -> Patch:
         """Records a grasp: the particles' coordinates in the end-effector frame."""
-        pose = transforms("camera_from_ee", camera_from_ee)[0]
-        idx = np.asarray(ids, dtype=np.int64)
-        pts = points("shape", shape)[idx]
+        poses = transforms("camera_from_ee", camera_from_ee)
+        if len(poses) != 1:
+            raise ShapeServoError(f"camera_from_ee must be one (4, 4) pose, got {len(poses)}")
+        pose = poses[0]
+        _core.pose_error(pose)  # raises ShapeServoError unless pose is a proper rigid transform
+        all_points = points("shape", shape)
+        idx = id_array("ids", ids, len(all_points))
+        pts = all_points[idx]
         ee_from_camera = np.linalg.inv(pose)
         return cls(idx, pts @ ee_from_camera[:3, :3].T + ee_from_camera[:3, 3])
 
@@ -97,8 +102,14 @@ class ShapeController:
         poses = transforms("camera_from_ee", camera_from_ee)
         if len(poses) != len(self.patches):
             raise ShapeServoError(f"camera_from_ee has {len(poses)} poses for {len(self.patches)} patches")
-        out = self._core.step(points("tracked", tracked, n), points("desired", desired, n), poses)
-        return ControlStep(*out)
+        raw = self._core.step(points("tracked", tracked, n), points("desired", desired, n), poses)
+        out = ControlStep(*raw)
+        if not all(np.all(np.isfinite(a)) for a in (out.predicted, out.camera_from_next, out.error)):
+            # finite inputs whose magnitudes overflow float64 in the interpolation or the fit
+            raise ShapeServoError(
+                "tracked, desired or camera_from_ee are too large: the control step overflows float64"
+            )
+        return out
 
 
 def _as_patch(index: int, patch: Patch | tuple[object, object], n: int) -> Patch:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shapeservo._core import DEFAULT_INIT_BENDING
 from shapeservo.camera import Camera
 from shapeservo.errors import ShapeServoError
 from shapeservo.synthetic import bend_sequence, default_camera, observe, rmse
@@ -77,15 +78,19 @@ def load_sft_dataset(path: str | PathLike[str]) -> dict[str, np.ndarray]:
     return out
 
 
-def eval_sft(path: str | PathLike[str], *, bending: float = 1.0) -> Report:
-    """Infers every non-template frame of a dataset from scratch and compares with its ground truth."""
+def eval_sft(path: str | PathLike[str], *, bending: float = DEFAULT_INIT_BENDING) -> Report:
+    """Infers every non-template frame of a dataset from scratch and compares with its ground truth.
+
+    The template is the ground truth of ``template_frame`` (Delaunay mesh);
+    ``bending`` is the β of the from-scratch inference.
+    """
     data = load_sft_dataset(path)
     scale = _SCALE_TO_M[str(data["units"])]
     gt = np.transpose(data["P_gt"], (0, 2, 1)) * scale
     t0 = int(data["template_frame"])
     template = Template(gt[t0], bending=bending)
     camera = Camera(data["K"])
-    tracker = ShapeTracker(template, camera)
+    tracker = ShapeTracker(template, camera, init_bending=bending)
     reports = []
     for k in range(len(gt)):
         if k == t0:

@@ -9,7 +9,7 @@ import numpy as np
 from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray, float_array, id_array, points
 from shapeservo.camera import Camera
-from shapeservo.errors import ShapeServoError
+from shapeservo.errors import ShapeServoError, TrackingDivergedError
 from shapeservo.template import Template
 
 
@@ -46,6 +46,9 @@ class ShapeTracker:
         camera: gives the lines of sight of the pixels.
         max_iters, solver_iters, eps, damping: maxIters, solverIters, ε (m) and μ.
         init_max_iters, init_eps: budget and ε of the from-scratch inference.
+        init_bending: β of the from-scratch inference (default 0.3): the flat
+            rest distances of B-constraints bias a stiff prior toward flatter,
+            deeper shapes, while a weak one lets pixel noise crumple the sheet.
     """
 
     def __init__(
@@ -59,6 +62,7 @@ class ShapeTracker:
         damping: float = 0.2,
         init_max_iters: int = 20000,
         init_eps: float = 1e-7,
+        init_bending: float = _core.DEFAULT_INIT_BENDING,
     ) -> None:
         if not isinstance(template, Template):
             raise ShapeServoError(f"template must be a shapeservo.Template, got {type(template).__name__}")
@@ -79,6 +83,7 @@ class ShapeTracker:
             solver_iters=int(solver_iters),
             eps=float(eps),
             damping=float(damping),
+            init_bending=float(init_bending),
         )
 
     @property
@@ -105,9 +110,7 @@ class ShapeTracker:
         ``init_max_iters`` and ``init_eps``. Needs at least 3 visible or known
         particles that are not on one line.
         """
-        args = self._inputs(pixels, ids, known_ids, known_points)
-        shape, *_ = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps)
-        return shape
+        return self.initialize_result(pixels, ids, known_ids=known_ids, known_points=known_points).shape
 
     def initialize_result(
         self,
@@ -119,7 +122,10 @@ class ShapeTracker:
     ) -> TrackResult:
         """As :meth:`initialize`, returning the iterations and residual too."""
         args = self._inputs(pixels, ids, known_ids, known_points)
-        return TrackResult(*self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps))
+        previous = self._core.shape
+        return self._finite(
+            TrackResult(*self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps)), previous
+        )
 
     def track(
         self,
@@ -137,7 +143,19 @@ class ShapeTracker:
             known_ids, known_points: gripped particles and their positions
                 (camera frame, metres) from the robots' forward kinematics.
         """
-        return TrackResult(*self._core.track(*self._inputs(pixels, ids, known_ids, known_points)))
+        args = self._inputs(pixels, ids, known_ids, known_points)
+        previous = self._core.shape
+        return self._finite(TrackResult(*self._core.track(*args)), previous)
+
+    def _finite(self, result: TrackResult, previous: FloatArray) -> TrackResult:
+        """`result`, or TrackingDivergedError (stored shape restored) when its shape is not finite."""
+        if not np.all(np.isfinite(result.shape)):
+            self._core.reset(previous)
+            raise TrackingDivergedError(
+                f"the tracked shape is not finite after {result.iterations} iterations "
+                "(inputs too large for float64?); the previous shape was kept"
+            )
+        return result
 
     def _inputs(
         self, pixels: object, ids: object, known_ids: object | None, known_points: object | None

@@ -1,1 +1,114 @@
-fn main() {}
+//! Benchmarks of the constraint-projection kernel of eq. (2).
+//!
+//! * `projection`: one full pass over every constraint of a grid template
+//!   (10 x 8 = 80 and 100 x 100 = 10,000 particles), serial
+//!   (`project_with_threshold(usize::MAX)`) and, at 10,000 particles, with the
+//!   default threshold and with every group split. The throughput is the
+//!   number of constraints, so criterion's `elem/s` reads as projections per
+//!   second: ns per projection = 1e9 / (elem/s). Target: <= 2 ns on one core.
+//! * `threshold`: where rayon starts to pay off. `threshold/grid/*` times one
+//!   pass over grids of growing size serial vs every group parallel;
+//!   `threshold/group/*` times a single colour group of K vertex-disjoint
+//!   constraints (scattered indices, as in a real group), which is exactly
+//!   the quantity `PARALLEL_THRESHOLD` is compared with.
+//!
+//! Run: `cargo bench -p pbd_core --bench kernels` (add `-- threshold` or
+//! `-- projection` to select one group).
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use pbd_core::{Constraints, Template, Vec3};
+use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
+
+/// A4-sized grid with `rows x cols` particles, β = 1.
+fn grid(rows: usize, cols: usize) -> Template {
+    Template::grid(rows, cols, 0.297, 0.210, 1.0).expect("valid grid")
+}
+
+/// The rest shape moved 0.5 m in front of the camera and jittered by up to
+/// `amp` metres per coordinate, so that every constraint is violated.
+fn jittered(rest: &[Vec3], amp: f64, rng: &mut StdRng) -> Vec<Vec3> {
+    rest.iter()
+        .map(|p| {
+            let noise =
+                Vec3::new(rng.random_range(-amp..amp), rng.random_range(-amp..amp), rng.random_range(-amp..amp));
+            p + noise + Vec3::new(0.0, 0.0, 0.5)
+        })
+        .collect()
+}
+
+/// One colour group of `k` vertex-disjoint constraints over `2k` particles
+/// whose indices are shuffled (a real group touches particles all over the
+/// array), and a violated start shape.
+fn single_group(k: usize, rng: &mut StdRng) -> (Constraints, Vec<Vec3>) {
+    let rest: Vec<Vec3> = (0..2 * k).map(|_| Vec3::new(rng.random(), rng.random(), rng.random())).collect();
+    let mut order: Vec<usize> = (0..2 * k).collect();
+    order.shuffle(rng);
+    let pairs: Vec<([usize; 2], f64)> = order.chunks_exact(2).map(|p| ([p[0], p[1]], 1.0)).collect();
+    let c = Constraints::from_pairs(&rest, &pairs);
+    assert_eq!(c.groups().len(), 1, "disjoint pairs form one colour group");
+    let x = jittered(&rest, 0.01, rng);
+    (c, x)
+}
+
+fn projection(crit: &mut Criterion) {
+    let mut rng = StdRng::seed_from_u64(1);
+    let mut group = crit.benchmark_group("projection");
+    group.warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(3));
+    for (rows, cols) in [(8, 10), (100, 100)] {
+        let t = grid(rows, cols);
+        let c = Constraints::from_template(&t);
+        let mut x = jittered(t.rest(), 0.002, &mut rng);
+        let n = t.len();
+        group.throughput(Throughput::Elements(c.len() as u64));
+        group.bench_function(BenchmarkId::new("serial", n), |b| {
+            b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
+        });
+        if n >= 10_000 {
+            group.bench_function(BenchmarkId::new("default_threshold", n), |b| {
+                b.iter(|| c.project(black_box(&mut x)));
+            });
+            group.bench_function(BenchmarkId::new("all_parallel", n), |b| {
+                b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+            });
+        }
+    }
+    group.finish();
+}
+
+fn threshold(crit: &mut Criterion) {
+    let mut rng = StdRng::seed_from_u64(2);
+    let mut group = crit.benchmark_group("threshold");
+    group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2));
+    // Grids: the largest colour groups hold about n / 2 constraints.
+    for side in [20, 32, 45, 64, 90, 128] {
+        let t = grid(side, side);
+        let c = Constraints::from_template(&t);
+        let mut x = jittered(t.rest(), 0.002 * 10.0 / side as f64, &mut rng);
+        let n = t.len();
+        group.throughput(Throughput::Elements(c.len() as u64));
+        group.bench_function(BenchmarkId::new("grid/serial", n), |b| {
+            b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
+        });
+        group.bench_function(BenchmarkId::new("grid/parallel", n), |b| {
+            b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+        });
+    }
+    // One group of exactly k constraints: the unit of PARALLEL_THRESHOLD.
+    for k in [256, 512, 1024, 2048, 4096, 8192, 16384] {
+        let (c, mut x) = single_group(k, &mut rng);
+        group.throughput(Throughput::Elements(k as u64));
+        group.bench_function(BenchmarkId::new("group/serial", k), |b| {
+            b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
+        });
+        group.bench_function(BenchmarkId::new("group/parallel", k), |b| {
+            b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, projection, threshold);
+criterion_main!(benches);

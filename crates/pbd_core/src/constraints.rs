@@ -35,12 +35,8 @@ impl Constraints {
     /// A- (strength 1) and B-constraints (strength β) of the template, coloured greedily.
     pub fn from_template(template: &Template) -> Self {
         let beta = template.bending();
-        let pairs: Vec<([usize; 2], f64)> = template
-            .edges_a()
-            .iter()
-            .map(|&e| (e, 1.0))
-            .chain(template.edges_b().iter().map(|&e| (e, beta)))
-            .collect();
+        let pairs: Vec<([usize; 2], f64)> =
+            template.edges_a().iter().map(|&e| (e, 1.0)).chain(template.edges_b().iter().map(|&e| (e, beta))).collect();
         Self::from_pairs(template.rest(), &pairs)
     }
 
@@ -52,7 +48,9 @@ impl Constraints {
         let mut order: Vec<usize> = (0..pairs.len()).collect();
         order.sort_by_key(|&k| colours[k]);
         let mut sizes = vec![0usize; n_colours];
-        colours.iter().for_each(|&c| sizes[c] += 1);
+        for &c in &colours {
+            sizes[c] += 1;
+        }
         let groups = sizes
             .iter()
             .scan(0, |start, &size| {
@@ -60,13 +58,12 @@ impl Constraints {
                 Some(*start - size..*start)
             })
             .collect();
-        let pick =
-            |f: &dyn Fn(&([usize; 2], f64)) -> f64| order.iter().map(|&k| f(&pairs[k])).collect();
+        let sorted: Vec<([usize; 2], f64)> = order.iter().map(|&k| pairs[k]).collect();
         Self {
-            first: order.iter().map(|&k| pairs[k].0[0] as u32).collect(),
-            second: order.iter().map(|&k| pairs[k].0[1] as u32).collect(),
-            rest_m: pick(&|p| (rest[p.0[0]] - rest[p.0[1]]).norm()),
-            gain: pick(&|p| p.1 * ALPHA),
+            first: sorted.iter().map(|p| p.0[0] as u32).collect(),
+            second: sorted.iter().map(|p| p.0[1] as u32).collect(),
+            rest_m: sorted.iter().map(|p| (rest[p.0[0]] - rest[p.0[1]]).norm()).collect(),
+            gain: sorted.iter().map(|p| p.1 * ALPHA).collect(),
             groups,
             n_particles: rest.len(),
         }
@@ -115,11 +112,7 @@ impl Constraints {
 
     /// [`Self::project`] with an explicit parallel threshold (`usize::MAX`: serial).
     pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
-        assert_eq!(
-            x.len(),
-            self.n_particles,
-            "shape does not match the constraints"
-        );
+        assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
         let ptr = SharedParticles(x.as_mut_ptr());
         for group in &self.groups {
             if group.len() < threshold {
@@ -127,16 +120,12 @@ impl Constraints {
                 unsafe { self.project_range(ptr, group.clone()) };
             } else {
                 let chunk = group.len().div_ceil(rayon::current_num_threads());
-                group
-                    .clone()
-                    .into_par_iter()
-                    .step_by(chunk)
-                    .for_each(|start| {
-                        let end = (start + chunk).min(group.end);
-                        // SAFETY: constraints of one group are vertex-disjoint, so
-                        // the chunks write disjoint particles.
-                        unsafe { self.project_range(ptr, start..end) };
-                    });
+                group.clone().into_par_iter().step_by(chunk).for_each(|start| {
+                    let end = (start + chunk).min(group.end);
+                    // SAFETY: constraints of one group are vertex-disjoint, so
+                    // the chunks write disjoint particles.
+                    unsafe { self.project_range(ptr, start..end) };
+                });
             }
         }
     }
@@ -197,9 +186,9 @@ pub fn greedy_colouring(n: usize, pairs: impl Iterator<Item = [usize; 2]>) -> Ve
     let mut used: Vec<Vec<u64>> = vec![Vec::new(); n];
     pairs
         .map(|[i, j]| {
-            let colour = (0..)
+            let colour = (0..=pairs_bound(&used[i], &used[j]))
                 .find(|&c| !has_bit(&used[i], c) && !has_bit(&used[j], c))
-                .expect("a free colour always exists");
+                .expect("a colour beyond every used one is free");
             set_bit(&mut used[i], colour);
             set_bit(&mut used[j], colour);
             colour
@@ -207,10 +196,13 @@ pub fn greedy_colouring(n: usize, pairs: impl Iterator<Item = [usize; 2]>) -> Ve
         .collect()
 }
 
+/// An upper bound on the colours already used by either particle.
+fn pairs_bound(a: &[u64], b: &[u64]) -> usize {
+    64 * a.len().max(b.len())
+}
+
 fn has_bit(words: &[u64], bit: usize) -> bool {
-    words
-        .get(bit / 64)
-        .is_some_and(|w| w >> (bit % 64) & 1 == 1)
+    words.get(bit / 64).is_some_and(|w| w >> (bit % 64) & 1 == 1)
 }
 
 fn set_bit(words: &mut Vec<u64>, bit: usize) {

@@ -20,28 +20,15 @@ pub struct Patch {
 impl Patch {
     /// Validates the patch (`index` names it in errors): at least 3
     /// non-collinear particles, ids in range and unique, finite coordinates.
-    pub fn new(
-        index: usize,
-        ids: Vec<usize>,
-        points_ee: Vec<Vec3>,
-        n_particles: usize,
-    ) -> Result<Self> {
+    pub fn new(index: usize, ids: Vec<usize>, points_ee: Vec<Vec3>, n_particles: usize) -> Result<Self> {
         if ids.len() != points_ee.len() {
             let reason = format!("{} ids but {} points", ids.len(), points_ee.len());
-            return Err(Error::DegeneratePatch {
-                patch: index,
-                reason,
-            });
+            return Err(Error::DegeneratePatch { patch: index, reason });
         }
         check_ids("patch ids", &ids, n_particles)?;
-        check_finite(
-            "patch points",
-            points_ee.iter().flat_map(|p| p.iter().copied()),
-        )?;
-        check_spans_plane(&points_ee).map_err(|why| Error::DegeneratePatch {
-            patch: index,
-            reason: why.describe().into(),
-        })?;
+        check_finite("patch points", points_ee.iter().flat_map(|p| p.iter().copied()))?;
+        check_spans_plane(&points_ee)
+            .map_err(|why| Error::DegeneratePatch { patch: index, reason: why.describe().into() })?;
         Ok(Self { ids, points_ee })
     }
 
@@ -75,23 +62,13 @@ impl ControlParams {
     /// Checks every parameter's range.
     pub fn validate(&self) -> Result<()> {
         if !(self.lam > 0.0 && self.lam < 1.0) {
-            return Err(Error::OutOfRange {
-                name: "lam",
-                value: self.lam,
-                range: "(0, 1)",
-            });
+            return Err(Error::OutOfRange { name: "lam", value: self.lam, range: "(0, 1)" });
         }
-        for (name, value) in [
-            ("eps_c", self.eps_c_m),
-            ("max_step_m", self.max_step_m),
-            ("max_step_rad", self.max_step_rad),
-        ] {
+        for (name, value) in
+            [("eps_c", self.eps_c_m), ("max_step_m", self.max_step_m), ("max_step_rad", self.max_step_rad)]
+        {
             if !(value.is_finite() && value >= 0.0) {
-                return Err(Error::OutOfRange {
-                    name,
-                    value,
-                    range: "finite and >= 0",
-                });
+                return Err(Error::OutOfRange { name, value, range: "finite and >= 0" });
             }
         }
         Ok(())
@@ -125,20 +102,10 @@ impl ShapeController {
     pub fn new(template: &Template, patches: Vec<Patch>, params: ControlParams) -> Result<Self> {
         params.validate()?;
         if patches.is_empty() {
-            return Err(Error::Underdetermined(
-                "shape control needs at least one patch".into(),
-            ));
+            return Err(Error::Underdetermined("shape control needs at least one patch".into()));
         }
-        if let Some(p) = patches
-            .iter()
-            .flat_map(|p| &p.ids)
-            .find(|&&i| i >= template.len())
-        {
-            return Err(Error::IdOutOfRange {
-                what: "patch ids",
-                id: *p as i64,
-                n: template.len(),
-            });
+        if let Some(p) = patches.iter().flat_map(|p| &p.ids).find(|&&i| i >= template.len()) {
+            return Err(Error::IdOutOfRange { what: "patch ids", id: *p as i64, n: template.len() });
         }
         Ok(Self {
             constraints: Constraints::from_template(template),
@@ -170,21 +137,11 @@ impl ShapeController {
         let n = self.predicted.len();
         for (what, s) in [("tracked shape", tracked), ("desired shape", desired)] {
             if s.len() != n {
-                return Err(Error::ShapeMismatch {
-                    what,
-                    expected: n,
-                    got: s.len(),
-                });
+                return Err(Error::ShapeMismatch { what, expected: n, got: s.len() });
             }
             check_finite(what, s.iter().flat_map(|p| p.iter().copied()))?;
         }
-        let rms = (tracked
-            .iter()
-            .zip(desired)
-            .map(|(a, b)| (a - b).norm_squared())
-            .sum::<f64>()
-            / n as f64)
-            .sqrt();
+        let rms = (tracked.iter().zip(desired).map(|(a, b)| (a - b).norm_squared()).sum::<f64>() / n as f64).sqrt();
         self.snapped = rms < self.params.eps_c_m;
         if self.snapped {
             self.predicted.copy_from_slice(desired); // l.7
@@ -208,37 +165,20 @@ impl ShapeController {
     ) -> Result<Vec<GripperCommand>> {
         if camera_from_ee.len() != self.patches.len() {
             let (expected, got) = (self.patches.len(), camera_from_ee.len());
-            return Err(Error::ShapeMismatch {
-                what: "camera_from_ee poses",
-                expected,
-                got,
-            });
+            return Err(Error::ShapeMismatch { what: "camera_from_ee poses", expected, got });
         }
         self.interpolate(tracked, desired)?;
-        (0..self.patches.len())
-            .map(|k| Ok(self.command(k, &camera_from_ee[k])))
-            .collect()
+        (0..self.patches.len()).map(|k| Ok(self.command(k, &camera_from_ee[k]))).collect()
     }
 
     fn command(&mut self, k: usize, camera_from_ee: &Isometry3<f64>) -> GripperCommand {
         let patch = &self.patches[k];
         self.scratch.clear();
-        self.scratch
-            .extend(patch.ids.iter().map(|&i| self.predicted[i]));
-        let camera_from_target =
-            rigid_fit(&patch.points_ee, &self.scratch).expect("patch validated non-degenerate");
+        self.scratch.extend(patch.ids.iter().map(|&i| self.predicted[i]));
+        let camera_from_target = rigid_fit(&patch.points_ee, &self.scratch).expect("patch validated non-degenerate");
         let error = pose_error(&(camera_from_ee.inverse() * camera_from_target));
-        let (t, r) = saturate(
-            &error.0,
-            &error.1,
-            self.params.max_step_m,
-            self.params.max_step_rad,
-        );
+        let (t, r) = saturate(&error.0, &error.1, self.params.max_step_m, self.params.max_step_rad);
         let camera_from_next = camera_from_ee * from_pose_error(&t, &r);
-        GripperCommand {
-            camera_from_target,
-            error,
-            camera_from_next,
-        }
+        GripperCommand { camera_from_target, error, camera_from_next }
     }
 }

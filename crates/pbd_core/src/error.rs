@@ -123,10 +123,7 @@ pub enum Error {
 pub type Result<T> = std::result::Result<T, Error>;
 
 /// Checks that every value is finite, naming the argument otherwise.
-pub(crate) fn check_finite(
-    what: &'static str,
-    values: impl IntoIterator<Item = f64>,
-) -> Result<()> {
+pub(crate) fn check_finite(what: &'static str, values: impl IntoIterator<Item = f64>) -> Result<()> {
     match values.into_iter().position(|v| !v.is_finite()) {
         Some(index) => Err(Error::NonFinite { what, index }),
         None => Ok(()),
@@ -138,11 +135,7 @@ pub(crate) fn check_ids(what: &'static str, ids: &[usize], n: usize) -> Result<(
     let mut seen = vec![false; n];
     for &id in ids {
         if id >= n {
-            return Err(Error::IdOutOfRange {
-                what,
-                id: id as i64,
-                n,
-            });
+            return Err(Error::IdOutOfRange { what, id: id as i64, n });
         }
         if std::mem::replace(&mut seen[id], true) {
             return Err(Error::RepeatedId { what, id });

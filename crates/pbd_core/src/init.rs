@@ -23,22 +23,13 @@ const MIN_SIN_ANGLE: f64 = 1e-9;
 const MAX_PARTNERS: usize = 2048;
 
 /// The maximum-depth start shape.
-pub fn max_depth_start(
-    rest: &[Vec3],
-    obs: &Observations,
-    known: &KnownPoints,
-) -> Result<Vec<Vec3>> {
+pub fn max_depth_start(rest: &[Vec3], obs: &Observations, known: &KnownPoints) -> Result<Vec<Vec3>> {
     let (ids, rays) = (obs.ids(), obs.rays());
     let stride = ids.len().div_ceil(MAX_PARTNERS).max(1);
     let mut placed: Vec<(usize, Vec3)> = Vec::with_capacity(ids.len() + known.len());
     for (a, (&i, li)) in ids.iter().zip(rays).enumerate() {
-        let pair_bounds = ids
-            .iter()
-            .zip(rays)
-            .enumerate()
-            .step_by(stride)
-            .filter(|&(b, _)| b != a)
-            .filter_map(|(_, (&j, lj))| {
+        let pair_bounds =
+            ids.iter().zip(rays).enumerate().step_by(stride).filter(|&(b, _)| b != a).filter_map(|(_, (&j, lj))| {
                 let sin = li.cross(lj).norm();
                 (sin > MIN_SIN_ANGLE).then(|| (rest[i] - rest[j]).norm() / sin)
             });
@@ -51,13 +42,7 @@ pub fn max_depth_start(
         }
     }
     placed.retain(|(i, _)| !known.ids().contains(i));
-    placed.extend(
-        known
-            .ids()
-            .iter()
-            .copied()
-            .zip(known.points().iter().copied()),
-    );
+    placed.extend(known.ids().iter().copied().zip(known.points().iter().copied()));
     let source: Vec<Vec3> = placed.iter().map(|&(i, _)| rest[i]).collect();
     let target: Vec<Vec3> = placed.iter().map(|&(_, p)| p).collect();
     let pose = rigid_fit(&source, &target).map_err(|why| {
@@ -66,11 +51,7 @@ pub fn max_depth_start(
             why.describe()
         ))
     })?;
-    let mut shape: Vec<Vec3> = rest
-        .iter()
-        .map(|p| pose * nalgebra::Point3::from(*p))
-        .map(|p| p.coords)
-        .collect();
+    let mut shape: Vec<Vec3> = rest.iter().map(|p| pose * nalgebra::Point3::from(*p)).map(|p| p.coords).collect();
     for (i, p) in placed {
         shape[i] = p;
     }

@@ -41,10 +41,7 @@ pub fn check_spans_plane(points: &[Vec3]) -> Result<(), FitFailure> {
         return Err(FitFailure::TooFew);
     }
     let centroid = points.iter().sum::<Vec3>() / points.len() as f64;
-    let scatter: Matrix3<f64> = points
-        .iter()
-        .map(|p| (p - centroid) * (p - centroid).transpose())
-        .sum();
+    let scatter: Matrix3<f64> = points.iter().map(|p| (p - centroid) * (p - centroid).transpose()).sum();
     let mut ev = scatter.symmetric_eigenvalues();
     ev.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
     if ev[0] <= 0.0 || ev[1] <= COLLINEAR_TOL * ev[0] {
@@ -60,15 +57,8 @@ pub fn rigid_fit(source: &[Vec3], target: &[Vec3]) -> Result<Isometry3<f64>, Fit
     }
     check_spans_plane(source)?;
     let n = source.len() as f64;
-    let (cs, ct) = (
-        source.iter().sum::<Vec3>() / n,
-        target.iter().sum::<Vec3>() / n,
-    );
-    let h: Matrix3<f64> = source
-        .iter()
-        .zip(target)
-        .map(|(s, t)| (s - cs) * (t - ct).transpose())
-        .sum();
+    let (cs, ct) = (source.iter().sum::<Vec3>() / n, target.iter().sum::<Vec3>() / n);
+    let h: Matrix3<f64> = source.iter().zip(target).map(|(s, t)| (s - cs) * (t - ct).transpose()).sum();
     let svd = h.svd(true, true);
     let (u, v_t) = (svd.u.expect("computed"), svd.v_t.expect("computed"));
     let v = v_t.transpose();
@@ -77,8 +67,5 @@ pub fn rigid_fit(source: &[Vec3], target: &[Vec3]) -> Result<Isometry3<f64>, Fit
     let rotation = Rotation3::from_matrix_unchecked(v * fix * u.transpose());
     let rotation = UnitQuaternion::from_rotation_matrix(&rotation);
     let translation = ct - rotation * cs;
-    Ok(Isometry3::from_parts(
-        Translation3::from(translation),
-        rotation,
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(translation), rotation))
 }

@@ -16,10 +16,7 @@ pub const RIGID_TOL: f64 = 1e-6;
 /// Converts a 4x4 homogeneous matrix into an isometry, refusing anything that
 /// is not a proper rigid transform.
 pub fn isometry_from_matrix(m: &Matrix4<f64>, what: &str) -> Result<Isometry3<f64>> {
-    let fail = |reason: &str| Error::NotRigid {
-        what: what.to_owned(),
-        reason: reason.to_owned(),
-    };
+    let fail = |reason: &str| Error::NotRigid { what: what.to_owned(), reason: reason.to_owned() };
     if m.iter().any(|v| !v.is_finite()) {
         return Err(fail("it contains NaN or inf"));
     }
@@ -46,10 +43,7 @@ pub fn pose_error(e_from_t: &Isometry3<f64>) -> (Vec3, Vec3) {
 
 /// The transform with pose error (t, θu): the inverse of [`pose_error`].
 pub fn from_pose_error(t: &Vec3, theta_u: &Vec3) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::from(*t),
-        UnitQuaternion::from_scaled_axis(*theta_u),
-    )
+    Isometry3::from_parts(Translation3::from(*t), UnitQuaternion::from_scaled_axis(*theta_u))
 }
 
 /// Linear saturation: scales (t, θu) by one factor so that |t| ≤ `max_step_m`

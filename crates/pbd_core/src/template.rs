@@ -4,7 +4,7 @@
 //! join second-order neighbours, i.e. two particles that share a mesh neighbour
 //! but are not joined by an A edge (strength β, the resistance to bending).
 
-use std::collections::{BTreeSet, HashSet};
+use std::collections::{BTreeSet, HashMap, HashSet};
 
 use nalgebra::{Matrix3, Point2, Vector3};
 
@@ -39,13 +39,7 @@ impl Template {
             }
         }
         let edges_b = second_order_edges(rest.len(), &edges_a);
-        Ok(Self {
-            rest,
-            triangles,
-            edges_a,
-            edges_b,
-            bending,
-        })
+        Ok(Self { rest, triangles, edges_a, edges_b, bending })
     }
 
     /// Builds a template from rest points alone: Delaunay triangulation (the
@@ -53,21 +47,13 @@ impl Template {
     pub fn from_points(rest: Vec<Vec3>, bending: f64) -> Result<Self> {
         check_rest(&rest)?;
         let flat = project_on_best_fit_plane(&rest);
-        let pts: Vec<delaunator::Point> = flat
-            .iter()
-            .map(|p| delaunator::Point { x: p.x, y: p.y })
-            .collect();
+        let pts: Vec<delaunator::Point> = flat.iter().map(|p| delaunator::Point { x: p.x, y: p.y }).collect();
         let tri = delaunator::triangulate(&pts);
         if tri.triangles.is_empty() {
-            return Err(Error::Triangulation {
-                reason: "the points are collinear".into(),
-            });
+            return Err(Error::Triangulation { reason: "the points are collinear".into() });
         }
-        let triangles = tri
-            .triangles
-            .chunks_exact(3)
-            .map(|t| [t[0], t[1], t[2]])
-            .collect();
+        let triangles: Vec<[usize; 3]> = tri.triangles.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
+        let triangles = peel_hull_slivers(&rest, triangles);
         Self::new(rest, triangles, bending)
     }
 
@@ -80,23 +66,13 @@ impl Template {
         }
         for (name, value) in [("width", width), ("height", height)] {
             if !(value.is_finite() && value > 0.0) {
-                return Err(Error::OutOfRange {
-                    name,
-                    value,
-                    range: "a finite length > 0 m",
-                });
+                return Err(Error::OutOfRange { name, value, range: "a finite length > 0 m" });
             }
         }
         let (dx, dy) = (width / (cols - 1) as f64, height / (rows - 1) as f64);
         let rest = (0..rows)
             .flat_map(|r| (0..cols).map(move |c| (r, c)))
-            .map(|(r, c)| {
-                Vec3::new(
-                    c as f64 * dx - width / 2.0,
-                    r as f64 * dy - height / 2.0,
-                    0.0,
-                )
-            })
+            .map(|(r, c)| Vec3::new(c as f64 * dx - width / 2.0, r as f64 * dy - height / 2.0, 0.0))
             .collect();
         let mut triangles = Vec::with_capacity(2 * (rows - 1) * (cols - 1));
         for r in 0..rows - 1 {
@@ -151,10 +127,7 @@ impl Template {
     /// A copy with another β (same mesh).
     pub fn with_bending(&self, bending: f64) -> Result<Self> {
         check_bending(bending)?;
-        Ok(Self {
-            bending,
-            ..self.clone()
-        })
+        Ok(Self { bending, ..self.clone() })
     }
 }
 
@@ -163,11 +136,7 @@ pub(crate) fn check_bending(bending: f64) -> Result<()> {
     if bending > 0.0 && bending <= 1.0 {
         Ok(())
     } else {
-        Err(Error::OutOfRange {
-            name: "bending (beta)",
-            value: bending,
-            range: "(0, 1]",
-        })
+        Err(Error::OutOfRange { name: "bending (beta)", value: bending, range: "(0, 1]" })
     }
 }
 
@@ -177,18 +146,10 @@ fn check_rest(rest: &[Vec3]) -> Result<()> {
     }
     check_finite("rest points", rest.iter().flat_map(|p| p.iter().copied()))?;
     let mut order: Vec<usize> = (0..rest.len()).collect();
-    order.sort_by(|&a, &b| {
-        rest[a]
-            .as_slice()
-            .partial_cmp(rest[b].as_slice())
-            .expect("finite")
-    });
+    order.sort_by(|&a, &b| rest[a].as_slice().partial_cmp(rest[b].as_slice()).expect("finite"));
     for w in order.windows(2) {
         if rest[w[0]] == rest[w[1]] {
-            return Err(Error::DuplicateRestPoint {
-                i: w[0].min(w[1]),
-                j: w[0].max(w[1]),
-            });
+            return Err(Error::DuplicateRestPoint { i: w[0].min(w[1]), j: w[0].max(w[1]) });
         }
     }
     Ok(())
@@ -196,10 +157,7 @@ fn check_rest(rest: &[Vec3]) -> Result<()> {
 
 fn check_triangles(triangles: &[[usize; 3]], n: usize) -> Result<()> {
     if triangles.is_empty() {
-        return Err(Error::BadTriangle {
-            index: 0,
-            reason: "the mesh has no triangles".into(),
-        });
+        return Err(Error::BadTriangle { index: 0, reason: "the mesh has no triangles".into() });
     }
     for (index, t) in triangles.iter().enumerate() {
         if let Some(&v) = t.iter().find(|&&v| v >= n) {
@@ -215,11 +173,7 @@ fn check_triangles(triangles: &[[usize; 3]], n: usize) -> Result<()> {
 }
 
 fn unique_edges(triangles: &[[usize; 3]]) -> Vec<[usize; 2]> {
-    let set: BTreeSet<[usize; 2]> = triangles
-        .iter()
-        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-        .map(|(a, b)| [a.min(b), a.max(b)])
-        .collect();
+    let set: BTreeSet<[usize; 2]> = triangles.iter().flat_map(triangle_edges).collect();
     set.into_iter().collect()
 }
 
@@ -244,22 +198,50 @@ fn second_order_edges(n: usize, edges_a: &[[usize; 2]]) -> Vec<[usize; 2]> {
     b_set.into_iter().collect()
 }
 
+/// Boundary edges longer than this many median edge lengths are peeled off.
+const SLIVER_EDGE_RATIO: f64 = 2.5;
+
+/// Removes the long thin triangles a Delaunay triangulation puts along a
+/// concave or sparse border (they join particles that are far apart along
+/// the object and would act as stiff chords): boundary triangles with a
+/// boundary edge longer than [`SLIVER_EDGE_RATIO`] median edges are peeled,
+/// repeatedly, unless that would leave a particle without a triangle.
+fn peel_hull_slivers(rest: &[Vec3], mut triangles: Vec<[usize; 3]>) -> Vec<[usize; 3]> {
+    let length = |[i, j]: [usize; 2]| (rest[i] - rest[j]).norm();
+    let mut lengths: Vec<f64> = unique_edges(&triangles).into_iter().map(length).collect();
+    lengths.sort_by(f64::total_cmp);
+    let limit = SLIVER_EDGE_RATIO * lengths[lengths.len() / 2];
+    loop {
+        let mut uses: HashMap<[usize; 2], usize> = HashMap::new();
+        let mut per_vertex = vec![0usize; rest.len()];
+        for t in &triangles {
+            for e in triangle_edges(t) {
+                *uses.entry(e).or_default() += 1;
+            }
+            for &v in t {
+                per_vertex[v] += 1;
+            }
+        }
+        let is_sliver = |t: &[usize; 3]| {
+            triangle_edges(t).into_iter().any(|e| uses[&e] == 1 && length(e) > limit)
+                && t.iter().all(|&v| per_vertex[v] > 1)
+        };
+        let Some(k) = triangles.iter().position(is_sliver) else { return triangles };
+        triangles.swap_remove(k);
+    }
+}
+
+fn triangle_edges(t: &[usize; 3]) -> [[usize; 2]; 3] {
+    [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])].map(|(a, b)| [a.min(b), a.max(b)])
+}
+
 /// 2D coordinates of the points in their least-squares plane (principal axes).
 fn project_on_best_fit_plane(points: &[Vec3]) -> Vec<Point2<f64>> {
     let centroid = points.iter().sum::<Vec3>() / points.len() as f64;
-    let scatter: Matrix3<f64> = points
-        .iter()
-        .map(|p| (p - centroid) * (p - centroid).transpose())
-        .sum();
+    let scatter: Matrix3<f64> = points.iter().map(|p| (p - centroid) * (p - centroid).transpose()).sum();
     let eig = scatter.symmetric_eigen();
     let mut axes: Vec<usize> = (0..3).collect();
     axes.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let (u, v) = (
-        eig.eigenvectors.column(axes[0]),
-        eig.eigenvectors.column(axes[1]),
-    );
-    points
-        .iter()
-        .map(|p| Point2::new((p - centroid).dot(&u), (p - centroid).dot(&v)))
-        .collect()
+    let (u, v) = (eig.eigenvectors.column(axes[0]), eig.eigenvectors.column(axes[1]));
+    points.iter().map(|p| Point2::new((p - centroid).dot(&u), (p - centroid).dot(&v))).collect()
 }

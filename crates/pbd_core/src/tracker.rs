@@ -24,12 +24,7 @@ pub struct TrackerParams {
 impl Default for TrackerParams {
     /// The paper's values (section IV-A).
     fn default() -> Self {
-        Self {
-            max_iters: 2000,
-            solver_iters: 2,
-            eps_m: 1e-5,
-            damping: 0.2,
-        }
+        Self { max_iters: 2000, solver_iters: 2, eps_m: 1e-5, damping: 0.2 }
     }
 }
 
@@ -37,32 +32,16 @@ impl TrackerParams {
     /// Checks every parameter's range.
     pub fn validate(&self) -> Result<()> {
         if self.max_iters == 0 {
-            return Err(Error::OutOfRange {
-                name: "max_iters",
-                value: 0.0,
-                range: ">= 1",
-            });
+            return Err(Error::OutOfRange { name: "max_iters", value: 0.0, range: ">= 1" });
         }
         if self.solver_iters == 0 {
-            return Err(Error::OutOfRange {
-                name: "solver_iters",
-                value: 0.0,
-                range: ">= 1",
-            });
+            return Err(Error::OutOfRange { name: "solver_iters", value: 0.0, range: ">= 1" });
         }
         if !(self.eps_m.is_finite() && self.eps_m >= 0.0) {
-            return Err(Error::OutOfRange {
-                name: "eps",
-                value: self.eps_m,
-                range: "finite, >= 0 m",
-            });
+            return Err(Error::OutOfRange { name: "eps", value: self.eps_m, range: "finite, >= 0 m" });
         }
         if !(0.0..1.0).contains(&self.damping) {
-            return Err(Error::OutOfRange {
-                name: "damping",
-                value: self.damping,
-                range: "[0, 1)",
-            });
+            return Err(Error::OutOfRange { name: "damping", value: self.damping, range: "[0, 1)" });
         }
         Ok(())
     }
@@ -78,33 +57,20 @@ pub struct Observations {
 impl Observations {
     /// Validates ids (in range, unique) and rays (finite, non-zero, in front of
     /// the camera: z > 0) and normalises the rays.
-    pub fn new(ids: Vec<usize>, rays: Vec<Vec3>, n_particles: usize) -> Result<Self> {
+    pub fn new(ids: Vec<usize>, rays: &[Vec3], n_particles: usize) -> Result<Self> {
         if ids.len() != rays.len() {
-            return Err(Error::ShapeMismatch {
-                what: "lines of sight",
-                expected: ids.len(),
-                got: rays.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "lines of sight", expected: ids.len(), got: rays.len() });
         }
         check_ids("visible ids", &ids, n_particles)?;
-        check_finite(
-            "lines of sight",
-            rays.iter().flat_map(|r| r.iter().copied()),
-        )?;
+        check_finite("lines of sight", rays.iter().flat_map(|r| r.iter().copied()))?;
         let mut unit = Vec::with_capacity(rays.len());
         for (index, r) in rays.iter().enumerate() {
             let norm = r.norm();
             if norm < 1e-12 {
-                return Err(Error::BadRay {
-                    index,
-                    reason: "zero-length direction",
-                });
+                return Err(Error::BadRay { index, reason: "zero-length direction" });
             }
             if r.z <= 0.0 {
-                return Err(Error::BadRay {
-                    index,
-                    reason: "points behind the camera (z <= 0)",
-                });
+                return Err(Error::BadRay { index, reason: "points behind the camera (z <= 0)" });
             }
             unit.push(r / norm);
         }
@@ -143,17 +109,10 @@ impl KnownPoints {
     /// Validates ids (in range, unique) and points (finite).
     pub fn new(ids: Vec<usize>, points: Vec<Vec3>, n_particles: usize) -> Result<Self> {
         if ids.len() != points.len() {
-            return Err(Error::ShapeMismatch {
-                what: "known points",
-                expected: ids.len(),
-                got: points.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "known points", expected: ids.len(), got: points.len() });
         }
         check_ids("known ids", &ids, n_particles)?;
-        check_finite(
-            "known points",
-            points.iter().flat_map(|p| p.iter().copied()),
-        )?;
+        check_finite("known points", points.iter().flat_map(|p| p.iter().copied()))?;
         Ok(Self { ids, points })
     }
 
@@ -184,6 +143,14 @@ impl KnownPoints {
     }
 }
 
+/// β of the B-constraints during from-scratch inference. B-constraints keep
+/// the flat rest distances of second-order neighbours, which shrink under an
+/// isometric bend, so a stiff prior biases a bent sheet toward a flatter,
+/// deeper shape; a weak one lets pixel noise crumple it. 0.3 balances the two
+/// (measured on cylinder bends with 0-1 px noise and on the Kinect paper
+/// sequence; see the README).
+pub const DEFAULT_INIT_BENDING: f64 = 0.3;
+
 /// What one call of the tracker did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackOutcome {
@@ -202,6 +169,7 @@ pub struct TrackOutcome {
 #[derive(Debug, Clone)]
 pub struct Tracker {
     constraints: Constraints,
+    init_constraints: Constraints,
     rest: Vec<Vec3>,
     params: TrackerParams,
     work: Workspace,
@@ -222,6 +190,7 @@ impl Tracker {
         let n = template.len();
         Ok(Self {
             constraints: Constraints::from_template(template),
+            init_constraints: Constraints::from_template(&template.with_bending(DEFAULT_INIT_BENDING)?),
             rest: template.rest().to_vec(),
             params,
             work: Workspace {
@@ -230,6 +199,12 @@ impl Tracker {
                 velocity: vec![Vector3::zeros(); n],
             },
         })
+    }
+
+    /// Sets β of the from-scratch inference (see [`DEFAULT_INIT_BENDING`]).
+    pub fn set_init_bending(&mut self, template: &Template, bending: f64) -> Result<()> {
+        self.init_constraints = Constraints::from_template(&template.with_bending(bending)?);
+        Ok(())
     }
 
     /// The current (last tracked) shape.
@@ -251,11 +226,7 @@ impl Tracker {
     pub fn reset(&mut self, shape: &[Vec3]) -> Result<()> {
         let n = self.rest.len();
         if shape.len() != n {
-            return Err(Error::ShapeMismatch {
-                what: "shape",
-                expected: n,
-                got: shape.len(),
-            });
+            return Err(Error::ShapeMismatch { what: "shape", expected: n, got: shape.len() });
         }
         check_finite("shape", shape.iter().flat_map(|p| p.iter().copied()))?;
         self.work.shape.copy_from_slice(shape);
@@ -284,18 +255,14 @@ impl Tracker {
         self.check_sizes(obs, known)?;
         let start = max_depth_start(&self.rest, obs, known)?;
         self.work.shape.copy_from_slice(&start);
-        Ok(self.work.iterate(&self.constraints, obs, known, params))
+        Ok(self.work.iterate(&self.init_constraints, obs, known, params))
     }
 
     fn check_sizes(&self, obs: &Observations, known: &KnownPoints) -> Result<()> {
         let n = self.rest.len();
         let too_big = obs.ids.iter().chain(&known.ids).find(|&&i| i >= n);
         match too_big {
-            Some(&id) => Err(Error::IdOutOfRange {
-                what: "particle ids",
-                id: id as i64,
-                n,
-            }),
+            Some(&id) => Err(Error::IdOutOfRange { what: "particle ids", id: id as i64, n }),
             None => Ok(()),
         }
     }
@@ -312,19 +279,9 @@ impl Workspace {
     ) -> TrackOutcome {
         let keep = 1.0 - params.damping;
         self.velocity.fill(Vector3::zeros()); // Alg. 1 l.1
-        let mut outcome = TrackOutcome {
-            iterations: 0,
-            residual_m: f64::INFINITY,
-            converged: false,
-            flipped: false,
-        };
+        let mut outcome = TrackOutcome { iterations: 0, residual_m: f64::INFINITY, converged: false, flipped: false };
         while outcome.iterations < params.max_iters {
-            for ((p, x), v) in self
-                .predicted
-                .iter_mut()
-                .zip(&self.shape)
-                .zip(&self.velocity)
-            {
+            for ((p, x), v) in self.predicted.iter_mut().zip(&self.shape).zip(&self.velocity) {
                 *p = x + v * keep; // l.3
             }
             for (&i, l) in obs.ids.iter().zip(&obs.rays) {
@@ -335,12 +292,7 @@ impl Workspace {
                 known.pin(&mut self.predicted); // l.7
             }
             let mut sum_sq = 0.0;
-            for ((x, v), p) in self
-                .shape
-                .iter_mut()
-                .zip(&mut self.velocity)
-                .zip(&self.predicted)
-            {
+            for ((x, v), p) in self.shape.iter_mut().zip(&mut self.velocity).zip(&self.predicted) {
                 *v = p - *x; // l.9
                 sum_sq += v.norm_squared();
                 *x = *p; // l.10

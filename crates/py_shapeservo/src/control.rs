@@ -1,26 +1,16 @@
 //! `ControllerCore` (Algorithm 2, lines 1-13) and the rigid-motion helpers.
 
-use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
-    PyReadonlyArray3,
-};
+use numpy::{PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pbd_core::procrustes::rigid_fit as core_rigid_fit;
 use pbd_core::{se3, ControlParams, Error, Patch, ShapeController, Vec3};
 use pyo3::prelude::*;
 
-use crate::convert::{
-    bad_input, ids, points, points_to_py, pose, pose_to_py, poses, poses_to_py, run, CoreError,
-};
+use crate::convert::{bad_input, ids, points, points_to_py, pose, pose_to_py, poses, poses_to_py, run, CoreError};
 use crate::template::TemplateCore;
 
 /// (predicted, camera_from_target, camera_from_next, errors (M, 6), snapped).
-type Step<'py> = (
-    Bound<'py, PyArray2<f64>>,
-    Bound<'py, PyArray3<f64>>,
-    Bound<'py, PyArray3<f64>>,
-    Bound<'py, PyArray2<f64>>,
-    bool,
-);
+type Step<'py> =
+    (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray3<f64>>, Bound<'py, PyArray2<f64>>, bool);
 
 /// Algorithm 2 with its workspace (see `shapeservo.ShapeController`).
 #[pyclass(module = "shapeservo._core")]
@@ -56,17 +46,10 @@ impl ControllerCore {
             .zip(&patch_points)
             .enumerate()
             .map(|(k, (i, p))| {
-                Patch::new(k, ids(i, "patch ids", n)?, points(p, "patch points")?, n)
-                    .map_err(|e| CoreError(e).into())
+                Patch::new(k, ids(i, "patch ids", n)?, points(p, "patch points")?, n).map_err(|e| CoreError(e).into())
             })
             .collect::<PyResult<Vec<_>>>()?;
-        let params = ControlParams {
-            lam,
-            solver_iters,
-            eps_c_m: eps_c,
-            max_step_m,
-            max_step_rad,
-        };
+        let params = ControlParams { lam, solver_iters, eps_c_m: eps_c, max_step_m, max_step_rad };
         let inner = ShapeController::new(&template.inner, patches, params).map_err(CoreError)?;
         Ok(Self { inner })
     }
@@ -88,10 +71,7 @@ impl ControllerCore {
         })?;
         let targets: Vec<_> = commands.iter().map(|c| c.camera_from_target).collect();
         let nexts: Vec<_> = commands.iter().map(|c| c.camera_from_next).collect();
-        let errors: Vec<Vec3> = commands
-            .iter()
-            .flat_map(|c| [c.error.0, c.error.1])
-            .collect();
+        let errors: Vec<Vec3> = commands.iter().flat_map(|c| [c.error.0, c.error.1]).collect();
         let errors = points_to_py(py, &errors).reshape([commands.len(), 6])?;
         Ok((
             points_to_py(py, self.inner.predicted()),
@@ -112,43 +92,26 @@ pub fn rigid_fit<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (s, t) = (points(&source, "source")?, points(&target, "target")?);
     if s.len() != t.len() {
-        return Err(CoreError(Error::ShapeMismatch {
-            what: "target points",
-            expected: s.len(),
-            got: t.len(),
-        })
-        .into());
+        return Err(CoreError(Error::ShapeMismatch { what: "target points", expected: s.len(), got: t.len() }).into());
     }
-    let fit = core_rigid_fit(&s, &t).map_err(|why| {
-        CoreError(Error::DegeneratePatch {
-            patch: 0,
-            reason: why.describe().into(),
-        })
-    })?;
+    let fit = core_rigid_fit(&s, &t)
+        .map_err(|why| CoreError(Error::DegeneratePatch { patch: 0, reason: why.describe().into() }))?;
     Ok(pose_to_py(py, &fit))
 }
 
 /// The pose error (t, θu) of a 4x4 transform, as a (6,) array.
 #[pyfunction]
-pub fn pose_error<'py>(
-    py: Python<'py>,
-    transform: PyReadonlyArray2<'_, f64>,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
+pub fn pose_error<'py>(py: Python<'py>, transform: PyReadonlyArray2<'_, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let (t, r) = se3::pose_error(&pose(&transform, "transform")?);
     Ok(PyArray1::from_vec(py, vec![t.x, t.y, t.z, r.x, r.y, r.z]))
 }
 
 /// The 4x4 transform with pose error (t, θu) given as a (6,) array.
 #[pyfunction]
-pub fn from_pose_error<'py>(
-    py: Python<'py>,
-    error: PyReadonlyArray1<'_, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
+pub fn from_pose_error<'py>(py: Python<'py>, error: PyReadonlyArray1<'_, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let e = error.as_slice()?;
     if e.len() != 6 || e.iter().any(|v| !v.is_finite()) {
-        return Err(bad_input(
-            "error must be 6 finite numbers (t [m], theta*u [rad])",
-        ));
+        return Err(bad_input("error must be 6 finite numbers (t [m], theta*u [rad])"));
     }
     let t = se3::from_pose_error(&Vec3::new(e[0], e[1], e[2]), &Vec3::new(e[3], e[4], e[5]));
     Ok(pose_to_py(py, &t))

@@ -5,8 +5,8 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use nalgebra::{Isometry3, Matrix4};
 use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
-    PyReadonlyArray3, PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
 };
 use pbd_core::{se3::isometry_from_matrix, Error, Vec3};
 use pyo3::exceptions::PyRuntimeError;
@@ -40,9 +40,7 @@ pub fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> Result<T, Error> + Send)
     let out = py.detach(|| catch_unwind(AssertUnwindSafe(f)));
     match out {
         Ok(result) => result.map_err(|e| CoreError(e).into()),
-        Err(_) => Err(PyRuntimeError::new_err(
-            "internal error in shapeservo._core (a bug: please report it)",
-        )),
+        Err(_) => Err(PyRuntimeError::new_err("internal error in shapeservo._core (a bug: please report it)")),
     }
 }
 
@@ -50,32 +48,17 @@ pub fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> Result<T, Error> + Send)
 pub fn points(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Vec<Vec3>> {
     let shape = a.shape();
     if shape[1] != 3 {
-        return Err(bad_input(format!(
-            "{what} must have shape (N, 3), got {shape:?}"
-        )));
+        return Err(bad_input(format!("{what} must have shape (N, 3), got {shape:?}")));
     }
     let view = a.as_array();
-    Ok(view
-        .rows()
-        .into_iter()
-        .map(|r| Vec3::new(r[0], r[1], r[2]))
-        .collect())
+    Ok(view.rows().into_iter().map(|r| Vec3::new(r[0], r[1], r[2])).collect())
 }
 
 /// (N,) int64 array into ids; negative ids are refused.
 pub fn ids(a: &PyReadonlyArray1<'_, i64>, what: &str, n: usize) -> PyResult<Vec<usize>> {
     a.as_array()
         .iter()
-        .map(|&id| {
-            usize::try_from(id).map_err(|_| {
-                CoreError(Error::IdOutOfRange {
-                    what: leak(what),
-                    id,
-                    n,
-                })
-                .into()
-            })
-        })
+        .map(|&id| usize::try_from(id).map_err(|_| CoreError(Error::IdOutOfRange { what: leak(what), id, n }).into()))
         .collect()
 }
 
@@ -92,9 +75,7 @@ fn leak(what: &str) -> &'static str {
 pub fn poses(a: &PyReadonlyArray3<'_, f64>, what: &str) -> PyResult<Vec<Isometry3<f64>>> {
     let shape = a.shape();
     if shape[1] != 4 || shape[2] != 4 {
-        return Err(bad_input(format!(
-            "{what} must have shape (M, 4, 4), got {shape:?}"
-        )));
+        return Err(bad_input(format!("{what} must have shape (M, 4, 4), got {shape:?}")));
     }
     let view = a.as_array();
     (0..shape[0])
@@ -109,9 +90,7 @@ pub fn poses(a: &PyReadonlyArray3<'_, f64>, what: &str) -> PyResult<Vec<Isometry
 pub fn pose(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Isometry3<f64>> {
     let shape = a.shape();
     if shape != [4, 4] {
-        return Err(bad_input(format!(
-            "{what} must have shape (4, 4), got {shape:?}"
-        )));
+        return Err(bad_input(format!("{what} must have shape (4, 4), got {shape:?}")));
     }
     let view = a.as_array();
     let m = Matrix4::from_fn(|r, c| view[[r, c]]);
@@ -121,24 +100,18 @@ pub fn pose(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Isometry3<f64
 /// Particle positions into an (N, 3) array.
 pub fn points_to_py<'py>(py: Python<'py>, p: &[Vec3]) -> Bound<'py, PyArray2<f64>> {
     let flat: Vec<f64> = p.iter().flat_map(|v| [v.x, v.y, v.z]).collect();
-    PyArray1::from_vec(py, flat)
-        .reshape([p.len(), 3])
-        .expect("length is 3 N")
+    PyArray1::from_vec(py, flat).reshape([p.len(), 3]).expect("length is 3 N")
 }
 
 /// Rigid transforms into an (M, 4, 4) array.
 pub fn poses_to_py<'py>(py: Python<'py>, p: &[Isometry3<f64>]) -> Bound<'py, PyArray3<f64>> {
     let flat: Vec<f64> = p.iter().flat_map(|t| matrix_row_major(t)).collect();
-    PyArray1::from_vec(py, flat)
-        .reshape([p.len(), 4, 4])
-        .expect("length is 16 M")
+    PyArray1::from_vec(py, flat).reshape([p.len(), 4, 4]).expect("length is 16 M")
 }
 
 /// One rigid transform as a 4x4 array.
 pub fn pose_to_py<'py>(py: Python<'py>, t: &Isometry3<f64>) -> Bound<'py, PyArray2<f64>> {
-    PyArray1::from_vec(py, matrix_row_major(t).to_vec())
-        .reshape([4, 4])
-        .expect("16 entries")
+    PyArray1::from_vec(py, matrix_row_major(t).to_vec()).reshape([4, 4]).expect("16 entries")
 }
 
 fn matrix_row_major(t: &Isometry3<f64>) -> [f64; 16] {

@@ -13,10 +13,8 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
-    m.add(
-        "PARALLEL_THRESHOLD",
-        pbd_core::constraints::PARALLEL_THRESHOLD,
-    )?;
+    m.add("DEFAULT_INIT_BENDING", pbd_core::tracker::DEFAULT_INIT_BENDING)?;
+    m.add("PARALLEL_THRESHOLD", pbd_core::constraints::PARALLEL_THRESHOLD)?;
     m.add_class::<template::TemplateCore>()?;
     m.add_class::<tracker::TrackerCore>()?;
     m.add_class::<control::ControllerCore>()?;

@@ -24,9 +24,7 @@ impl TemplateCore {
         bending: f64,
     ) -> PyResult<Self> {
         let rest = points(&rest, "points")?;
-        let triangles = triangles
-            .map(|t| triangle_list(&t, rest.len()))
-            .transpose()?;
+        let triangles = triangles.map(|t| triangle_list(&t, rest.len())).transpose()?;
         let inner = run(py, move || match triangles {
             Some(t) => Template::new(rest, t, bending),
             None => Template::from_points(rest, bending),
@@ -37,8 +35,7 @@ impl TemplateCore {
     /// A flat rows x cols grid of width x height metres.
     #[staticmethod]
     fn grid(rows: usize, cols: usize, width: f64, height: f64, bending: f64) -> PyResult<Self> {
-        let inner = Template::grid(rows, cols, width, height, bending)
-            .map_err(crate::convert::CoreError)?;
+        let inner = Template::grid(rows, cols, width, height, bending).map_err(crate::convert::CoreError)?;
         Ok(Self { inner })
     }
 
@@ -75,19 +72,14 @@ impl TemplateCore {
     /// Number of colour groups of the constraints.
     #[getter]
     fn n_groups(&self) -> usize {
-        pbd_core::Constraints::from_template(&self.inner)
-            .groups()
-            .len()
+        pbd_core::Constraints::from_template(&self.inner).groups().len()
     }
 
     /// Constraint arrays in colour order: pairs (K, 2), rest lengths (K,),
     /// strengths (K,) and group boundaries (G + 1,). For reference
     /// implementations and plots.
     #[allow(clippy::type_complexity)]
-    fn constraint_arrays<'py>(
-        &self,
-        py: Python<'py>,
-    ) -> (Bound<'py, PyArray2<i64>>, Vec<f64>, Vec<f64>, Vec<usize>) {
+    fn constraint_arrays<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray2<i64>>, Vec<f64>, Vec<f64>, Vec<usize>) {
         let c = pbd_core::Constraints::from_template(&self.inner);
         let pairs: Vec<[usize; 2]> = (0..c.len()).map(|k| c.pair(k)).collect();
         let mut bounds: Vec<usize> = c.groups().iter().map(|g| g.start).collect();
@@ -100,10 +92,7 @@ impl TemplateCore {
 
 fn triangle_list(t: &PyReadonlyArray2<'_, i64>, n: usize) -> PyResult<Vec<[usize; 3]>> {
     if t.shape()[1] != 3 {
-        return Err(bad_input(format!(
-            "triangles must have shape (M, 3), got {:?}",
-            t.shape()
-        )));
+        return Err(bad_input(format!("triangles must have shape (M, 3), got {:?}", t.shape())));
     }
     t.as_array()
         .rows()
@@ -113,9 +102,7 @@ fn triangle_list(t: &PyReadonlyArray2<'_, i64>, n: usize) -> PyResult<Vec<[usize
             let mut tri = [0usize; 3];
             for (slot, &v) in tri.iter_mut().zip(r.iter()) {
                 *slot = usize::try_from(v).map_err(|_| {
-                    bad_input(format!(
-                        "triangle {k} is invalid: vertex {v} is out of range for {n} particles"
-                    ))
+                    bad_input(format!("triangle {k} is invalid: vertex {v} is out of range for {n} particles"))
                 })?;
             }
             Ok(tri)
@@ -123,15 +110,7 @@ fn triangle_list(t: &PyReadonlyArray2<'_, i64>, n: usize) -> PyResult<Vec<[usize
         .collect()
 }
 
-fn index_rows<'py, const K: usize>(
-    py: Python<'py>,
-    rows: &[[usize; K]],
-) -> Bound<'py, PyArray2<i64>> {
-    let flat: Vec<i64> = rows
-        .iter()
-        .flat_map(|r| r.iter().map(|&v| v as i64))
-        .collect();
-    numpy::PyArray1::from_vec(py, flat)
-        .reshape([rows.len(), K])
-        .expect("length is K rows")
+fn index_rows<'py, const K: usize>(py: Python<'py>, rows: &[[usize; K]]) -> Bound<'py, PyArray2<i64>> {
+    let flat: Vec<i64> = rows.iter().flat_map(|r| r.iter().map(|&v| v as i64)).collect();
+    numpy::PyArray1::from_vec(py, flat).reshape([rows.len(), K]).expect("length is K rows")
 }

@@ -19,21 +19,18 @@ pub struct TrackerCore {
 #[pymethods]
 impl TrackerCore {
     #[new]
-    #[pyo3(signature = (template, *, max_iters, solver_iters, eps, damping))]
+    #[pyo3(signature = (template, *, max_iters, solver_iters, eps, damping, init_bending))]
     fn new(
         template: &TemplateCore,
         max_iters: usize,
         solver_iters: usize,
         eps: f64,
         damping: f64,
+        init_bending: f64,
     ) -> PyResult<Self> {
-        let params = TrackerParams {
-            max_iters,
-            solver_iters,
-            eps_m: eps,
-            damping,
-        };
-        let inner = Tracker::new(&template.inner, params).map_err(crate::convert::CoreError)?;
+        let params = TrackerParams { max_iters, solver_iters, eps_m: eps, damping };
+        let mut inner = Tracker::new(&template.inner, params).map_err(crate::convert::CoreError)?;
+        inner.set_init_bending(&template.inner, init_bending).map_err(crate::convert::CoreError)?;
         Ok(Self { inner })
     }
 
@@ -67,11 +64,7 @@ impl TrackerCore {
         eps: f64,
     ) -> PyResult<Outcome<'py>> {
         let (obs, known) = self.inputs(&ids, &rays, &known_ids, &known_points)?;
-        let params = TrackerParams {
-            max_iters,
-            eps_m: eps,
-            ..self.inner.params()
-        };
+        let params = TrackerParams { max_iters, eps_m: eps, ..self.inner.params() };
         let tracker = &mut self.inner;
         let out = run(py, || tracker.infer_from_scratch(&obs, &known, &params))?;
         Ok(self.outcome(py, out))
@@ -80,9 +73,7 @@ impl TrackerCore {
     /// Replaces the stored shape.
     fn reset(&mut self, shape: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
         let shape = points(&shape, "shape")?;
-        self.inner
-            .reset(&shape)
-            .map_err(|e| crate::convert::CoreError(e).into())
+        self.inner.reset(&shape).map_err(|e| crate::convert::CoreError(e).into())
     }
 
     /// The stored shape (N, 3).
@@ -101,29 +92,12 @@ impl TrackerCore {
         known_points: &PyReadonlyArray2<'_, f64>,
     ) -> PyResult<(Observations, KnownPoints)> {
         let n = self.inner.shape().len();
-        let obs = Observations::new(
-            ids(vis_ids, "visible ids", n)?,
-            points(rays, "lines of sight")?,
-            n,
-        );
-        let known = KnownPoints::new(
-            ids(known_ids, "known ids", n)?,
-            points(known_points, "known points")?,
-            n,
-        );
-        Ok((
-            obs.map_err(crate::convert::CoreError)?,
-            known.map_err(crate::convert::CoreError)?,
-        ))
+        let obs = Observations::new(ids(vis_ids, "visible ids", n)?, &points(rays, "lines of sight")?, n);
+        let known = KnownPoints::new(ids(known_ids, "known ids", n)?, points(known_points, "known points")?, n);
+        Ok((obs.map_err(crate::convert::CoreError)?, known.map_err(crate::convert::CoreError)?))
     }
 
     fn outcome<'py>(&self, py: Python<'py>, out: TrackOutcome) -> Outcome<'py> {
-        (
-            points_to_py(py, self.inner.shape()),
-            out.iterations,
-            out.residual_m,
-            out.converged,
-            out.flipped,
-        )
+        (points_to_py(py, self.inner.shape()), out.iterations, out.residual_m, out.converged, out.flipped)
     }
 }

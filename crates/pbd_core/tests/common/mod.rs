@@ -54,7 +54,7 @@ pub fn rays(pixels: &[[f64; 2]]) -> Vec<Vec3> {
 
 pub fn observe(points: &[Vec3], ids: &[usize], sigma_px: f64, rng: &mut StdRng) -> Observations {
     let seen: Vec<Vec3> = ids.iter().map(|&i| points[i]).collect();
-    Observations::new(ids.to_vec(), rays(&project(&seen, sigma_px, rng)), points.len()).unwrap()
+    Observations::new(ids.to_vec(), &rays(&project(&seen, sigma_px, rng)), points.len()).unwrap()
 }
 
 pub fn rmse(a: &[Vec3], b: &[Vec3]) -> f64 {

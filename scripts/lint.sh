@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Every linter the project uses, in one place; .ci/run calls it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets -- -D warnings
+ruff check python tests benches
