@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from shapeservo import __version__
+from shapeservo._core import DEFAULT_INIT_BENDING
 from shapeservo.errors import ShapeServoError
 
 
@@ -46,6 +47,28 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from shapeservo.scenario import load_scenario
+    from shapeservo.servo import simulate
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-seed{args.seed if args.seed is not None else scenario.seed}"
+    result = simulate(scenario, seed=args.seed, iterations=args.iterations, out_dir=out, progress=not args.quiet)
+    print(
+        f"{result.scenario} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "
+        f"{result.iterations} iterations; final max servo error {result.final_max_servo_error_mm:.3f} mm, "
+        f"final max tracking error {result.final_max_tracking_error_mm:.3f} mm; median loop "
+        f"{result.loop_ms_median:.2f} ms (tracking {result.tracking_ms_median:.2f}, control "
+        f"{result.control_ms_median:.2f}, IK {result.ik_ms_median:.2f})"
+    )
+    if result.tracking_diverged:
+        print("shapeservo: warning: the shape tracker diverged", file=sys.stderr)
+    if result.message:
+        print(f"shapeservo: {result.message}", file=sys.stderr)
+    print(f"wrote {out}/result.json, errors.png, shapes.png, trajectory.npz")
+    return 0 if result.converged else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="shapeservo", description=__doc__)
     parser.add_argument("--version", action="version", version=f"shapeservo {__version__}")
@@ -54,7 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval-sft", help="from-scratch Shape-from-Template on a dataset with ground truth")
     p.add_argument("data", help="NPZ in the Kinect-paper layout (P_gt, q_px, vis, K, units, template_frame)")
     p.add_argument("--out", help="write the per-frame results as JSON")
-    p.add_argument("--beta", type=float, default=0.3, help="bending strength (beta) of the inference (default 0.3)")
+    p.add_argument(
+        "--beta",
+        type=float,
+        default=DEFAULT_INIT_BENDING,
+        help=f"bending strength (beta) of the from-scratch inference (default {DEFAULT_INIT_BENDING})",
+    )
     p.set_defaults(run=_eval_sft)
 
     p = sub.add_parser("demo", help="track a synthetic bending sheet and print accuracy and speed")
@@ -66,6 +94,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write the per-frame results as JSON")
     p.add_argument("-v", "--verbose", action="store_true", help="print every frame")
     p.set_defaults(run=_demo)
+
+    p = sub.add_parser("simulate", help="closed-loop shape servoing of a built-in scenario or a TOML file")
+    p.add_argument("scenario", help="built-in name (a4-sheet, shoe-sole, panda-sheet) or FILE.toml")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the scenario's)")
+    p.add_argument("--out", help="output directory (default runs/NAME-seedN)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_simulate)
     return parser
 
 

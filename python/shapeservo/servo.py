@@ -22,7 +22,7 @@ import numpy as np
 from shapeservo._validate import FloatArray
 from shapeservo.camera import Camera
 from shapeservo.control import Patch, ShapeController
-from shapeservo.errors import IkError, ShapeServoError, TrackingDivergedError
+from shapeservo.errors import ShapeServoError, TrackingDivergedError
 from shapeservo.robots import Arm
 from shapeservo.scenario import ConfigSpec, Scenario, load_scenario
 from shapeservo.synthetic import cylinder_bend
@@ -30,7 +30,7 @@ from shapeservo.template import Template
 from shapeservo.tracker import ShapeTracker
 from shapeservo.world import World, rigid_fit
 
-__all__ = ["ServoResult", "ServoSetup", "build_setup", "simulate"]
+__all__ = ["ServoResult", "ServoSetup", "build_setup", "simulate", "write_outputs"]
 
 _IK_TOL_M = 1e-6
 _IK_TOL_RAD = 1e-5
@@ -363,6 +363,3 @@ def write_outputs(result: ServoResult, setup: ServoSetup, out_dir: str | Path) -
     plot_shapes(result, setup, out / "shapes.png")
     return out
 
-
-__all__ += ["write_outputs"]
-_ = IkError  # re-exported for callers catching IK failures of build_setup's arms

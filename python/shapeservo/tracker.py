@@ -46,7 +46,7 @@ class ShapeTracker:
         camera: gives the lines of sight of the pixels.
         max_iters, solver_iters, eps, damping: maxIters, solverIters, ε (m) and μ.
         init_max_iters, init_eps: budget and ε of the from-scratch inference.
-        init_bending: β of the from-scratch inference (default 0.3): the flat
+        init_bending: β of the from-scratch inference (default 0.4): the flat
             rest distances of B-constraints bias a stiff prior toward flatter,
             deeper shapes, while a weak one lets pixel noise crumple the sheet.
     """

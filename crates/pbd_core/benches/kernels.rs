@@ -10,13 +10,18 @@
 //!   pass over grids of growing size serial vs every group parallel;
 //!   `threshold/group/*` times a single colour group of K vertex-disjoint
 //!   constraints (scattered indices, as in a real group), which is exactly
-//!   the quantity `PARALLEL_THRESHOLD` is compared with.
+//!   the quantity `PARALLEL_THRESHOLD` is compared with. `parallel` calls
+//!   the pass from the main thread, as `Tracker::track` does today (every
+//!   parallel group is injected into the pool and the caller blocks on a
+//!   latch); `parallel_in_pool` runs the passes on a rayon worker (every
+//!   parallel group is a cheap `join`), as it would if the tracker ran its
+//!   loop inside the pool.
 //!
 //! Run: `cargo bench -p pbd_core --bench kernels` (add `-- threshold` or
 //! `-- projection` to select one group).
 
 use std::hint::black_box;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use pbd_core::{Constraints, Template, Vec3};
@@ -53,6 +58,18 @@ fn single_group(k: usize, rng: &mut StdRng) -> (Constraints, Vec<Vec3>) {
     (c, x)
 }
 
+/// Times `iters` passes run on a rayon worker thread, so that a parallel
+/// group is a hot-path `join` instead of an injection from outside the pool.
+fn in_pool(iters: u64, c: &Constraints, x: &mut [Vec3], threshold: usize) -> Duration {
+    rayon::scope(|_| {
+        let start = Instant::now();
+        for _ in 0..iters {
+            c.project_with_threshold(black_box(&mut *x), threshold);
+        }
+        start.elapsed()
+    })
+}
+
 fn projection(crit: &mut Criterion) {
     let mut rng = StdRng::seed_from_u64(1);
     let mut group = crit.benchmark_group("projection");
@@ -72,6 +89,9 @@ fn projection(crit: &mut Criterion) {
             });
             group.bench_function(BenchmarkId::new("all_parallel", n), |b| {
                 b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+            });
+            group.bench_function(BenchmarkId::new("all_parallel_in_pool", n), |b| {
+                b.iter_custom(|iters| in_pool(iters, &c, &mut x, 0));
             });
         }
     }
@@ -95,6 +115,9 @@ fn threshold(crit: &mut Criterion) {
         group.bench_function(BenchmarkId::new("grid/parallel", n), |b| {
             b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
         });
+        group.bench_function(BenchmarkId::new("grid/parallel_in_pool", n), |b| {
+            b.iter_custom(|iters| in_pool(iters, &c, &mut x, 0));
+        });
     }
     // One group of exactly k constraints: the unit of PARALLEL_THRESHOLD.
     for k in [256, 512, 1024, 2048, 4096, 8192, 16384] {
@@ -105,6 +128,9 @@ fn threshold(crit: &mut Criterion) {
         });
         group.bench_function(BenchmarkId::new("group/parallel", k), |b| {
             b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+        });
+        group.bench_function(BenchmarkId::new("group/parallel_in_pool", k), |b| {
+            b.iter_custom(|iters| in_pool(iters, &c, &mut x, 0));
         });
     }
     group.finish();

@@ -16,8 +16,11 @@
 //!   - before criterion runs, the per-frame median over the sequence is
 //!     measured directly and printed (target: <= 1 ms).
 //! * `big`: a 100 x 100 grid (10,000 particles), 100 iterations (ε = 0),
-//!   with the default rayon pool (`parallel`) and inside a one-thread pool
-//!   (`serial`). Target: <= 35 ms with both cores.
+//!   with the default rayon pool called from the main thread as today
+//!   (`parallel`), the same call made from a worker of the pool
+//!   (`parallel_in_pool`: every parallel group is then a hot-path `join`
+//!   instead of an injection plus a blocking latch) and inside a one-thread
+//!   pool (`serial`). Target: <= 35 ms with both cores.
 //!
 //! Run: `cargo bench -p pbd_core --bench tracker`.
 
@@ -213,6 +216,9 @@ fn big(crit: &mut Criterion) {
     };
     group.bench_function(BenchmarkId::new("parallel", rayon::current_num_threads()), |b| {
         b.iter(|| run(&mut tracker));
+    });
+    group.bench_function(BenchmarkId::new("parallel_in_pool", rayon::current_num_threads()), |b| {
+        b.iter(|| rayon::scope(|_| run(&mut tracker)));
     });
     group.bench_function(BenchmarkId::new("serial", 1), |b| {
         b.iter(|| serial_pool.install(|| run(&mut tracker)));

@@ -146,10 +146,10 @@ impl KnownPoints {
 /// β of the B-constraints during from-scratch inference. B-constraints keep
 /// the flat rest distances of second-order neighbours, which shrink under an
 /// isometric bend, so a stiff prior biases a bent sheet toward a flatter,
-/// deeper shape; a weak one lets pixel noise crumple it. 0.3 balances the two
+/// deeper shape; a weak one lets pixel noise crumple it. 0.4 balances the two
 /// (measured on cylinder bends with 0-1 px noise and on the Kinect paper
 /// sequence; see the README).
-pub const DEFAULT_INIT_BENDING: f64 = 0.3;
+pub const DEFAULT_INIT_BENDING: f64 = 0.4;
 
 /// What one call of the tracker did.
 #[derive(Debug, Clone, Copy, PartialEq)]
