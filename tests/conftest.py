@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from shapeservo import Camera, Template
 from shapeservo import synthetic as syn
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from shapeservo import Camera, ShapeServoError
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 590.0, 250.0], [0.0, 0.0, 1.0]])

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from shapeservo.errors import IkError, ShapeServoError
 from shapeservo.robots import KUKA_LWR4_URDF, Arm, IkResult
 

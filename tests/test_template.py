@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import as_pairs, mesh_edges, random_rotation, second_order_edges
-
 from shapeservo import ShapeServoError, Template
 
 
@@ -18,7 +17,9 @@ def test_grid_layout_and_sizes() -> None:
     for r in range(rows):
         for c in range(cols):
             np.testing.assert_allclose(
-                t.rest[r * cols + c], [c * w / (cols - 1) - w / 2, r * h / (rows - 1) - h / 2, 0.0], atol=1e-15
+                t.rest[r * cols + c],
+                [c * w / (cols - 1) - w / 2, r * h / (rows - 1) - h / 2, 0.0],
+                atol=1e-15,
             )
     np.testing.assert_allclose(t.rest.mean(0), 0.0, atol=1e-15)
     assert t.triangles.shape == (2 * (rows - 1) * (cols - 1), 3)

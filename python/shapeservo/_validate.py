@@ -20,7 +20,9 @@ def float_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatAr
         raise ShapeServoError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
     if arr.dtype == np.bool_:
         raise ShapeServoError(f"{name} must be a real numeric array, got dtype bool")
-    if arr.ndim != len(shape) or any(want is not None and got != want for got, want in zip(arr.shape, shape)):
+    if arr.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(arr.shape, shape, strict=True)
+    ):
         wanted = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ShapeServoError(f"{name} must have shape {wanted}, got {arr.shape}")
     out = np.ascontiguousarray(arr, dtype=np.float64)

@@ -49,7 +49,8 @@ class Camera:
 
     def __repr__(self) -> str:
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        return f"Camera(fx={fx:.1f}, fy={fy:.1f}, cx={cx:.1f}, cy={cy:.1f}, dist={self.dist is not None}, size={self.size})"
+        distorted = self.dist is not None
+        return f"Camera(fx={fx:.1f}, fy={fy:.1f}, cx={cx:.1f}, cy={cy:.1f}, dist={distorted}, size={self.size})"
 
     def normalized(self, pixels: object) -> FloatArray:
         """Undistorted normalized image coordinates (N, 2) of pixels (N, 2)."""
@@ -63,6 +64,7 @@ class Camera:
         """Unit lines of sight (N, 3) in the camera frame through pixels (N, 2)."""
         xy = self.normalized(pixels)
         rays = np.column_stack([xy, np.ones(len(xy))])
+        rays /= np.max(np.abs(rays), axis=1, keepdims=True)  # no overflow in the norm for huge pixels
         return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
     def project(self, points_camera: object) -> FloatArray:

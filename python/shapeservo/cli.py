@@ -33,7 +33,11 @@ def _demo(args: argparse.Namespace) -> int:
         "two gripped 2 x 2 patches at known positions."
     )
     report = eval_tracking(
-        frames=args.frames, visible=args.visible, sigma_px=args.sigma, seed=args.seed, max_curvature=args.curvature
+        frames=args.frames,
+        visible=args.visible,
+        sigma_px=args.sigma,
+        seed=args.seed,
+        max_curvature=args.curvature,
     )
     if args.verbose:
         print(report.table())
@@ -52,7 +56,11 @@ def _simulate(args: argparse.Namespace) -> int:
     from shapeservo.servo import simulate
 
     scenario = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-seed{args.seed if args.seed is not None else scenario.seed}"
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / f"{scenario.name}-seed{args.seed if args.seed is not None else scenario.seed}"
+    )
     result = simulate(scenario, seed=args.seed, iterations=args.iterations, out_dir=out, progress=not args.quiet)
     print(
         f"{result.scenario} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "

@@ -1,4 +1,4 @@
-"""Figures of a shape-servoing run (matplotlib, Agg backend): error curves (Fig. 6) and 3D shapes (Fig. 5 top)."""
+"""Figures of a shape-servoing run (matplotlib, Agg): error curves (Fig. 6) and 3D shapes (Fig. 5 top)."""
 
 from __future__ import annotations
 
@@ -64,8 +64,16 @@ def plot_shapes(result: ServoResult, setup: ServoSetup, path: str | Path) -> Pat
         ax = fig.add_subplot(1, len(picks), j + 1, projection="3d")
         x = world(true[i])
         ax.plot_trisurf(d[:, 0], d[:, 1], d[:, 2], triangles=tri, color="tab:red", alpha=0.35, edgecolor="none")
-        ax.plot_trisurf(x[:, 0], x[:, 1], x[:, 2], triangles=tri, color="tab:blue", alpha=0.6, edgecolor="k",
-                        linewidth=0.2)
+        ax.plot_trisurf(
+            x[:, 0],
+            x[:, 1],
+            x[:, 2],
+            triangles=tri,
+            color="tab:blue",
+            alpha=0.6,
+            edgecolor="k",
+            linewidth=0.2,
+        )
         ax.scatter(*x[setup.pinned_ids].T, color="k", s=8)
         ax.set_xlim(c[0] - r, c[0] + r)
         ax.set_ylim(c[1] - r, c[1] + r)

@@ -96,9 +96,7 @@ def _check_se3(matrix: ArrayLike, what: str) -> NDArray[np.float64]:
     rot = t[:3, :3]
     ortho = float(np.abs(rot.T @ rot - np.eye(3)).max())
     if ortho > _SE3_TOL:
-        raise ShapeServoError(
-            f"{what} rotation is not orthonormal: max |R^T R - I| = {ortho:.3g} > {_SE3_TOL:g}"
-        )
+        raise ShapeServoError(f"{what} rotation is not orthonormal: max |R^T R - I| = {ortho:.3g} > {_SE3_TOL:g}")
     det = _det3(rot)
     if abs(det - 1.0) > _SE3_TOL:
         raise ShapeServoError(f"{what} rotation has det {det:.6g}, need +1 (not a reflection)")
@@ -379,16 +377,12 @@ class Arm:
         except (TypeError, ValueError) as exc:
             raise ShapeServoError(f"arm {self._name!r}: {what} must be numeric: {exc}") from None
         if qv.shape != (self._model.nq,):
-            raise ShapeServoError(
-                f"arm {self._name!r}: {what} must have shape ({self._model.nq},), got {qv.shape}"
-            )
+            raise ShapeServoError(f"arm {self._name!r}: {what} must have shape ({self._model.nq},), got {qv.shape}")
         if not np.isfinite(qv).all():
             raise ShapeServoError(f"arm {self._name!r}: {what} contains non-finite values (NaN or inf)")
         return qv
 
-    def _residual(
-        self, q: NDArray[np.float64], target: pin.SE3
-    ) -> tuple[pin.SE3, pin.SE3, NDArray[np.float64]]:
+    def _residual(self, q: NDArray[np.float64], target: pin.SE3) -> tuple[pin.SE3, pin.SE3, NDArray[np.float64]]:
         """Return ``(base_from_ee, ee_from_target, log6(ee_from_target))`` at ``q``."""
         pin.forwardKinematics(self._model, self._data, q)
         base_from_ee = pin.updateFramePlacement(self._model, self._data, self._frame_id)
@@ -480,9 +474,7 @@ def _lock_joints(model: pin.Model, joints: Sequence[str], arm_name: str) -> pin.
     return pin.buildReducedModel(model, [model.getJointId(j) for j in joints], q_ref)
 
 
-def _check_ik_options(
-    tol_m: float, tol_rad: float, max_iters: int, damping: float, max_step_rad: float
-) -> None:
+def _check_ik_options(tol_m: float, tol_rad: float, max_iters: int, damping: float, max_step_rad: float) -> None:
     """Raise ShapeServoError unless the IK options are usable."""
     for label, value in (
         ("tol_m", tol_m),

@@ -23,7 +23,7 @@ in a configuration are found by IK from ``q_seed``.
 from __future__ import annotations
 
 import math
-import tomllib
+import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -31,6 +31,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 from shapeservo._validate import FloatArray
 from shapeservo.errors import ShapeServoError
@@ -138,7 +143,7 @@ class Scenario:
     name: str
     description: str
     template: TemplateSpec
-    camera_K: FloatArray
+    camera_K: FloatArray  # noqa: N815 (the paper's K)
     image_size: tuple[int, int]
     world_from_camera: FloatArray
     sigma_px: float
@@ -229,8 +234,16 @@ class _Table:
             return default
         return self.data[k]
 
-    def num(self, k: str, default: Any = ..., *, lo: float | None = None, hi: float | None = None,
-            lo_open: bool = False, hi_open: bool = False) -> float:
+    def num(
+        self,
+        k: str,
+        default: Any = ...,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+        hi_open: bool = False,
+    ) -> float:
         v = self.raw(k, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ShapeServoError(f"{self.key(k)} = {v!r} must be a number")
@@ -239,7 +252,8 @@ class _Table:
         bad |= lo is not None and (v <= lo if lo_open else v < lo)
         bad |= hi is not None and (v >= hi if hi_open else v > hi)
         if bad:
-            rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}{')' if hi_open else ']'}"
+            lo_text, hi_text = ("-inf" if lo is None else lo), ("inf" if hi is None else hi)
+            rng = f"{'(' if lo_open else '['}{lo_text}, {hi_text}{')' if hi_open else ']'}"
             raise ShapeServoError(f"{self.key(k)} = {v!r} is out of range {rng}")
         return v
 
@@ -283,8 +297,11 @@ def _check_se3(t: FloatArray, key: str) -> FloatArray:
     if t.shape != (4, 4) or not np.isfinite(t).all():
         raise ShapeServoError(f"{key} = {t.tolist()} must be a finite 4x4 matrix")
     r = t[:3, :3]
-    if (np.abs(t[3] - (0, 0, 0, 1)).max() > _SE3_TOL or np.abs(r.T @ r - np.eye(3)).max() > _SE3_TOL
-            or abs(np.linalg.det(r) - 1.0) > _SE3_TOL):
+    if (
+        np.abs(t[3] - (0, 0, 0, 1)).max() > _SE3_TOL
+        or np.abs(r.T @ r - np.eye(3)).max() > _SE3_TOL
+        or abs(np.linalg.det(r) - 1.0) > _SE3_TOL
+    ):
         raise ShapeServoError(f"{key} = {t.tolist()} is not a rigid transform (SE(3))")
     return t
 
@@ -350,9 +367,15 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     true_b = tt.num("true_bending", lo=0.0, hi=1.0, lo_open=True)
     model_b = tt.num("model_bending", lo=0.0, hi=1.0, lo_open=True)
     if kind == "grid":
-        tmpl = TemplateSpec("grid", rows=tt.int("rows", lo=2), cols=tt.int("cols", lo=2),
-                            width=tt.num("width", lo=0.0, lo_open=True), height=tt.num("height", lo=0.0, lo_open=True),
-                            true_bending=true_b, model_bending=model_b)
+        tmpl = TemplateSpec(
+            "grid",
+            rows=tt.int("rows", lo=2),
+            cols=tt.int("cols", lo=2),
+            width=tt.num("width", lo=0.0, lo_open=True),
+            height=tt.num("height", lo=0.0, lo_open=True),
+            true_bending=true_b,
+            model_bending=model_b,
+        )
     elif kind == "points":
         pts = tt.raw("points")
         if not isinstance(pts, list) or len(pts) < 3:
@@ -368,8 +391,13 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
             ):
                 raise ShapeServoError(f"template.triangles = {tri!r} must be [i, j, k] lists of particle ids")
             triangles = tuple(tuple(t) for t in tri)
-        tmpl = TemplateSpec("points", points=points, triangles=triangles,  # type: ignore[arg-type]
-                            true_bending=true_b, model_bending=model_b)
+        tmpl = TemplateSpec(
+            "points",
+            points=points,
+            triangles=triangles,  # type: ignore[arg-type]
+            true_bending=true_b,
+            model_bending=model_b,
+        )
     else:
         raise ShapeServoError(f"template.kind = {kind!r} must be 'grid' or 'points'")
     tt.done()
@@ -397,8 +425,12 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     nt = top.sub("noise")
     sigma = nt.num("sigma_px", lo=0.0)
     mv = nt.raw("matches")
-    if (not isinstance(mv, list) or len(mv) != 2 or not all(isinstance(i, int) and not isinstance(i, bool) for i in mv)
-            or not 0 <= mv[0] <= mv[1]):
+    if (
+        not isinstance(mv, list)
+        or len(mv) != 2
+        or not all(isinstance(i, int) and not isinstance(i, bool) for i in mv)
+        or not 0 <= mv[0] <= mv[1]
+    ):
         raise ShapeServoError(f"noise.matches = {mv!r} must be [min, max] integers with 0 <= min <= max")
     nt.done()
 
@@ -411,13 +443,16 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         robot = at.str("robot")
         if robot not in _ROBOTS:
             raise ShapeServoError(f"{at.key('robot')} = {robot!r} must be one of {_ROBOTS}")
-        arms.append(ArmSpec(
-            name=at.str("name"), robot=robot,
-            world_from_base=_pose(at.raw("world_from_base"), at.key("world_from_base")),
-            patch=_ids(at, "patch", n),
-            patch_from_ee=_pose(at.raw("patch_from_ee", {}), at.key("patch_from_ee")),
-            q_seed=at.vec("q_seed", None, None),
-        ))
+        arms.append(
+            ArmSpec(
+                name=at.str("name"),
+                robot=robot,
+                world_from_base=_pose(at.raw("world_from_base"), at.key("world_from_base")),
+                patch=_ids(at, "patch", n),
+                patch_from_ee=_pose(at.raw("patch_from_ee", {}), at.key("patch_from_ee")),
+                q_seed=at.vec("q_seed", None, None),
+            )
+        )
         at.done()
     fixed = []
     for i, fp in enumerate(top.raw("fixed_patches", [])):
@@ -454,19 +489,39 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
     c.done()
     t = top.sub("tracker", {})
     tracker = TrackerSpec(
-        max_iters=t.int("max_iters", 2000, lo=1), solver_iters=t.int("solver_iters", 2, lo=1),
-        eps=t.num("eps", 1e-5, lo=0.0), damping=t.num("damping", 0.2, lo=0.0, hi=1.0, hi_open=True),
+        max_iters=t.int("max_iters", 2000, lo=1),
+        solver_iters=t.int("solver_iters", 2, lo=1),
+        eps=t.num("eps", 1e-5, lo=0.0),
+        damping=t.num("damping", 0.2, lo=0.0, hi=1.0, hi_open=True),
         divergence_mm=t.num("divergence_mm", 100.0, lo=0.0, lo_open=True),
     )
     t.done()
     w = top.sub("world", {})
-    world = WorldSpec(relax_iters=w.int("relax_iters", 5000, lo=1), relax_eps=w.num("relax_eps", 1e-8, lo=0.0),
-                      solver_iters=w.int("solver_iters", 2, lo=1))
+    world = WorldSpec(
+        relax_iters=w.int("relax_iters", 5000, lo=1),
+        relax_eps=w.num("relax_eps", 1e-8, lo=0.0),
+        solver_iters=w.int("solver_iters", 2, lo=1),
+    )
     w.done()
     top.done()
     return Scenario(
-        name=name, description=description, template=tmpl, camera_K=K, image_size=(width, height),
-        world_from_camera=world_from_camera, sigma_px=sigma, matches=(mv[0], mv[1]), arms=tuple(arms),
-        fixed_patches=tuple(fixed), initial=configs["initial"], desired=configs["desired"], control=control,
-        tracker=tracker, world=world, iterations=iterations, seed=seed, tolerance_mm=tolerance_mm, source=source,
+        name=name,
+        description=description,
+        template=tmpl,
+        camera_K=K,
+        image_size=(width, height),
+        world_from_camera=world_from_camera,
+        sigma_px=sigma,
+        matches=(mv[0], mv[1]),
+        arms=tuple(arms),
+        fixed_patches=tuple(fixed),
+        initial=configs["initial"],
+        desired=configs["desired"],
+        control=control,
+        tracker=tracker,
+        world=world,
+        iterations=iterations,
+        seed=seed,
+        tolerance_mm=tolerance_mm,
+        source=source,
     )

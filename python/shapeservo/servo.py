@@ -61,7 +61,7 @@ class ServoSetup:
     def known_points(self, qs: list[FloatArray]) -> FloatArray:
         """Pinned particle positions (camera frame) from FK of ``qs`` and the grasp coordinates, fixed patches last."""
         out = []
-        for arm, patch, q in zip(self.arms, self.patches, qs):
+        for arm, patch, q in zip(self.arms, self.patches, qs, strict=True):
             t = arm.fk(q)
             out.append(patch.points_ee @ t[:3, :3].T + t[:3, 3])
         out.append(self.fixed_points)
@@ -118,12 +118,21 @@ def _config_shape(
         bent = cylinder_bend(rest, cfg.curvature, depth=0.0)
         f = rigid_fit(bent[ids], pts)
         start = bent @ f[:3, :3].T + f[:3, 3]
-    world = World(template, camera, start, pinned_ids=ids, relax_iters=50 * s.world.relax_iters,
-                  relax_eps=min(s.world.relax_eps, 1e-10), solver_iters=s.world.solver_iters)
+    world = World(
+        template,
+        camera,
+        start,
+        pinned_ids=ids,
+        relax_iters=50 * s.world.relax_iters,
+        relax_eps=min(s.world.relax_eps, 1e-10),
+        solver_iters=s.world.solver_iters,
+    )
     world.relax(pts)
     shape = world.shape
     if np.any(shape[:, 2] <= 0):
-        raise ShapeServoError(f"{which}: part of the object is behind the camera; check {which}.patches and the camera pose")
+        raise ShapeServoError(
+            f"{which}: part of the object is behind the camera; check {which}.patches and the camera pose"
+        )
     return shape, ids, pts
 
 
@@ -143,8 +152,11 @@ def build_setup(s: Scenario) -> ServoSetup:
     if tspec.kind == "grid":
         true_t = Template.grid(tspec.rows, tspec.cols, tspec.width, tspec.height, bending=tspec.true_bending)
     else:
-        true_t = Template(np.array(tspec.points), None if tspec.triangles is None else np.array(tspec.triangles),
-                          bending=tspec.true_bending)
+        true_t = Template(
+            np.array(tspec.points),
+            None if tspec.triangles is None else np.array(tspec.triangles),
+            bending=tspec.true_bending,
+        )
     model_t = true_t.with_bending(tspec.model_bending)
     camera = Camera(s.camera_K, size=s.image_size)
     c_from_w = s.camera_from_world
@@ -157,7 +169,7 @@ def build_setup(s: Scenario) -> ServoSetup:
     q_cfg: dict[str, list[FloatArray]] = {}
     for which, cfg in (("initial", s.initial), ("desired", s.desired)):
         qs = []
-        for i, (a, arm) in enumerate(zip(s.arms, arms)):
+        for i, (a, arm) in enumerate(zip(s.arms, arms, strict=True)):
             target = c_from_w @ cfg.patches[a.name] @ a.patch_from_ee
             if which == "desired":
                 seed = q_cfg["initial"][i]
@@ -178,11 +190,27 @@ def build_setup(s: Scenario) -> ServoSetup:
     initial_shape, _, _ = _config_shape(s, s.initial, "initial", true_t, camera, None)
     desired_shape, _, _ = _config_shape(s, s.desired, "desired", true_t, camera, None)
     arm_ids = [np.array(a.patch, dtype=np.int64) for a in s.arms]
-    patches = [Patch.from_shape(ids, initial_shape, arm.fk(q)) for ids, arm, q in zip(arm_ids, arms, q_cfg["initial"])]
+    patches = [
+        Patch.from_shape(ids, initial_shape, arm.fk(q))
+        for ids, arm, q in zip(arm_ids, arms, q_cfg["initial"], strict=True)
+    ]
     fixed_ids = np.array([i for f in s.fixed_patches for i in f.patch], dtype=np.int64)
     fixed_points = initial_shape[fixed_ids] if fixed_ids.size else np.empty((0, 3))
-    return ServoSetup(s, true_t, model_t, camera, arms, arm_ids, fixed_ids, fixed_points, q_cfg["initial"],
-                      q_cfg["desired"], initial_shape, desired_shape, patches)
+    return ServoSetup(
+        s,
+        true_t,
+        model_t,
+        camera,
+        arms,
+        arm_ids,
+        fixed_ids,
+        fixed_points,
+        q_cfg["initial"],
+        q_cfg["desired"],
+        initial_shape,
+        desired_shape,
+        patches,
+    )
 
 
 def _max_dist_mm(a: FloatArray, b: FloatArray) -> float:
@@ -201,8 +229,8 @@ def simulate(
     """Runs the closed loop; writes result.json, errors.png, shapes.png, trajectory.npz to ``out_dir`` if given.
 
     An unreachable IK target stops the run (``stopped = "ik"``, ``message`` names the arm); a tracked
-    shape that is non-finite or further than ``tracker.divergence_mm`` from the truth stops it with
-    ``tracking_diverged = True``.
+    shape further than ``tracker.divergence_mm`` from the truth is flagged (``tracking_diverged = True``,
+    ``message``) and the run goes on; a non-finite one stops it.
     """
     s = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = s.seed if seed is None else int(seed)
@@ -211,21 +239,42 @@ def simulate(
         raise ShapeServoError(f"iterations = {n_iter} is out of range: >= 1")
     st = build_setup(s) if setup is None else setup
     rng = np.random.default_rng(seed)
-    world = World(st.true_template, st.camera, st.initial_shape, pinned_ids=st.pinned_ids,
-                  relax_iters=s.world.relax_iters, relax_eps=s.world.relax_eps, solver_iters=s.world.solver_iters)
+    world = World(
+        st.true_template,
+        st.camera,
+        st.initial_shape,
+        pinned_ids=st.pinned_ids,
+        relax_iters=s.world.relax_iters,
+        relax_eps=s.world.relax_eps,
+        solver_iters=s.world.solver_iters,
+    )
     tp = s.tracker
-    tracker = ShapeTracker(st.model_template, st.camera, max_iters=tp.max_iters, solver_iters=tp.solver_iters,
-                           eps=tp.eps, damping=tp.damping)
+    tracker = ShapeTracker(
+        st.model_template,
+        st.camera,
+        max_iters=tp.max_iters,
+        solver_iters=tp.solver_iters,
+        eps=tp.eps,
+        damping=tp.damping,
+    )
     ctrl = s.control
-    controller = ShapeController(st.model_template, st.patches, lam=ctrl.lam, solver_iters=ctrl.solver_iters,
-                                 eps_c=ctrl.eps_c, max_step_m=ctrl.max_step_m, max_step_rad=ctrl.max_step_rad)
+    controller = ShapeController(
+        st.model_template,
+        st.patches,
+        lam=ctrl.lam,
+        solver_iters=ctrl.solver_iters,
+        eps_c=ctrl.eps_c,
+        max_step_m=ctrl.max_step_m,
+        max_step_rad=ctrl.max_step_rad,
+    )
     pinned = st.pinned_ids
     n_all = st.true_template.n
 
     # The desired shape: from-scratch SfT on the camera's view of the (reachable) desired configuration.
     des_obs = world.observe(rng, count=n_all, sigma_px=s.sigma_px, shape=st.desired_shape)
-    desired = tracker.initialize(des_obs.pixels, des_obs.ids, known_ids=pinned,
-                                 known_points=st.known_points(st.q_desired))
+    desired = tracker.initialize(
+        des_obs.pixels, des_obs.ids, known_ids=pinned, known_points=st.known_points(st.q_desired)
+    )
     # The first tracked shape: from-scratch SfT on the initial view.
     init_obs = world.observe(rng, count=n_all, sigma_px=s.sigma_px)
     qs = [q.copy() for q in st.q_initial]
@@ -265,16 +314,17 @@ def simulate(
         t1 = time.perf_counter()
         terr = _max_dist_mm(shape, world.shape) if finite else float("inf")
         track_err.append(terr)
-        if not finite or terr > tp.divergence_mm:
+        if not finite:
             diverged, stopped = True, "tracking_diverged"
-            message = message or (
-                f"tracking diverged at iteration {k}: max tracking error {terr:.1f} mm > {tp.divergence_mm:g} mm"
-            )
+            message = message or f"tracking diverged at iteration {k}: non-finite tracked shape"
             servo_err.append(servo_err[-1] if servo_err else initial_err)
             break
+        if terr > tp.divergence_mm and not diverged:  # flagged (first time noted), the run goes on
+            diverged = True
+            message = f"tracking diverged at iteration {k}: max tracking error {terr:.1f} mm > {tp.divergence_mm:g} mm"
         if tr is not None and not tr.converged:
             not_conv += 1
-        step = controller.step(shape, desired, np.stack([arm.fk(q) for arm, q in zip(st.arms, qs)]))
+        step = controller.step(shape, desired, np.stack([arm.fk(q) for arm, q in zip(st.arms, qs, strict=True)]))
         t2 = time.perf_counter()
         new_qs = []
         for i, arm in enumerate(st.arms):
@@ -318,15 +368,25 @@ def simulate(
 
     n_done = len(tracked_traj)
     result = ServoResult(
-        scenario=s.name, seed=seed, iterations=n_done, converged=converged,
+        scenario=s.name,
+        seed=seed,
+        iterations=n_done,
+        converged=converged,
         final_max_servo_error_mm=servo_err[-1] if servo_err else initial_err,
         final_max_tracking_error_mm=track_err[-1] if track_err else float("nan"),
         initial_max_servo_error_mm=initial_err,
         desired_max_inference_error_mm=_max_dist_mm(desired, st.desired_shape),
-        max_servo_error_mm=servo_err, max_tracking_error_mm=track_err,
-        tracking_ms_median=med(t_track), control_ms_median=med(t_ctrl), ik_ms_median=med(t_ik),
-        loop_ms_median=med(t_loop), relax_ms_median=med(t_relax),
-        tracking_diverged=diverged, tracking_not_converged=not_conv, stopped=stopped, message=message,
+        max_servo_error_mm=servo_err,
+        max_tracking_error_mm=track_err,
+        tracking_ms_median=med(t_track),
+        control_ms_median=med(t_ctrl),
+        ik_ms_median=med(t_ik),
+        loop_ms_median=med(t_loop),
+        relax_ms_median=med(t_relax),
+        tracking_diverged=diverged,
+        tracking_not_converged=not_conv,
+        stopped=stopped,
+        message=message,
         trajectory={
             "true": np.stack(true_traj),
             "tracked": np.stack(tracked_traj) if tracked_traj else np.empty((0, n_all, 3)),
@@ -336,9 +396,11 @@ def simulate(
             "desired_inferred": np.asarray(desired),
         },
     )
-    if not converged and not result.message:
-        result.message = (f"not converged after {n_done} iterations: final max servo error "
-                          f"{result.final_max_servo_error_mm:.2f} mm > {s.tolerance_mm:g} mm")
+    if not converged and (not result.message or diverged):
+        result.message = (result.message + "; " if result.message else "") + (
+            f"not converged after {n_done} iterations: final max servo error "
+            f"{result.final_max_servo_error_mm:.2f} mm > {s.tolerance_mm:g} mm"
+        )
     if out_dir is not None:
         write_outputs(result, st, out_dir)
     return result
@@ -355,11 +417,16 @@ def write_outputs(result: ServoResult, setup: ServoSetup, out_dir: str | Path) -
     (out / "result.json").write_text(json.dumps(d, indent=2))
     tr = result.trajectory
     np.savez_compressed(
-        out / "trajectory.npz", true=tr["true"], tracked=tr["tracked"], predicted=tr["predicted"], q=tr["q"],
-        desired_true=tr["desired_true"], desired_inferred=tr["desired_inferred"],
-        arm_names=np.array([a.name for a in setup.arms]), triangles=setup.true_template.triangles,
+        out / "trajectory.npz",
+        true=tr["true"],
+        tracked=tr["tracked"],
+        predicted=tr["predicted"],
+        q=tr["q"],
+        desired_true=tr["desired_true"],
+        desired_inferred=tr["desired_inferred"],
+        arm_names=np.array([a.name for a in setup.arms]),
+        triangles=setup.true_template.triangles,
     )
     plot_errors(result, out / "errors.png")
     plot_shapes(result, setup, out / "shapes.png")
     return out
-

@@ -124,9 +124,7 @@ def _points_or_raise(value: object) -> FloatArray:
         extent = float(np.dot(span, span))
     if not np.isfinite(extent):
         # the rest lengths |p_i - p_j| would overflow to inf and the tracker would return NaN
-        raise ShapeServoError(
-            f"points are too far apart: their extent {span.tolist()} overflows float64 distances"
-        )
+        raise ShapeServoError(f"points are too far apart: their extent {span.tolist()} overflows float64 distances")
     return arr
 
 

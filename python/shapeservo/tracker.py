@@ -68,7 +68,11 @@ class ShapeTracker:
             raise ShapeServoError(f"template must be a shapeservo.Template, got {type(template).__name__}")
         if not isinstance(camera, Camera):
             raise ShapeServoError(f"camera must be a shapeservo.Camera, got {type(camera).__name__}")
-        for name, value in (("max_iters", max_iters), ("solver_iters", solver_iters), ("init_max_iters", init_max_iters)):
+        for name, value in (
+            ("max_iters", max_iters),
+            ("solver_iters", solver_iters),
+            ("init_max_iters", init_max_iters),
+        ):
             if int(value) < 1:
                 raise ShapeServoError(f"{name} = {value} is out of range: >= 1")
         if not (np.isfinite(init_eps) and init_eps >= 0):

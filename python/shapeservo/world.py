@@ -95,7 +95,11 @@ class World:
         self.camera = camera
         self.pinned_ids = np.asarray(pinned_ids, dtype=np.int64)
         self._relaxer = ShapeTracker(
-            template, camera, max_iters=int(relax_iters), solver_iters=int(solver_iters), eps=float(relax_eps),
+            template,
+            camera,
+            max_iters=int(relax_iters),
+            solver_iters=int(solver_iters),
+            eps=float(relax_eps),
             damping=0.2,
         )
         self._shape = points("shape", shape, template.n).copy()
@@ -110,8 +114,9 @@ class World:
         """Sets the pinned particles to ``pinned_points`` (in ``pinned_ids`` order) and relaxes to equilibrium."""
         pts = points("pinned_points", pinned_points, len(self.pinned_ids))
         self._relaxer.reset(self._shape)
-        res = self._relaxer.track(np.empty((0, 2)), np.empty(0, dtype=np.int64), known_ids=self.pinned_ids,
-                                  known_points=pts)
+        res = self._relaxer.track(
+            np.empty((0, 2)), np.empty(0, dtype=np.int64), known_ids=self.pinned_ids, known_points=pts
+        )
         self._shape = np.array(res.shape, dtype=np.float64)
         return RelaxResult(int(res.iterations), float(res.residual), bool(res.converged))
 
@@ -124,8 +129,9 @@ class World:
         inside = self.camera.in_image(self.camera.project(x[front]))
         return front[inside]
 
-    def observe(self, rng: np.random.Generator, *, count: int, sigma_px: float,
-                shape: FloatArray | None = None) -> Observation:
+    def observe(
+        self, rng: np.random.Generator, *, count: int, sigma_px: float, shape: FloatArray | None = None
+    ) -> Observation:
         """Projections of ``count`` random visible particles (fewer if fewer are visible) with noise σ (px).
 
         Particles behind the camera or outside the image are never observed; a

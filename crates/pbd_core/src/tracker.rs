@@ -151,6 +151,32 @@ impl KnownPoints {
 /// sequence; see the README).
 pub const DEFAULT_INIT_BENDING: f64 = 0.4;
 
+/// How well a shape explains the image and the template: the sum of squared
+/// distances of the visible particles to their lines of sight plus the sum of
+/// squared violations of the A-constraints (metres squared).
+pub fn fit_cost(shape: &[Vec3], obs: &Observations, constraints: &Constraints) -> f64 {
+    let off_ray: f64 =
+        obs.ids.iter().zip(&obs.rays).map(|(&i, l)| (shape[i] - l * l.dot(&shape[i])).norm_squared()).sum();
+    let stretch: f64 = (0..constraints.len())
+        .filter(|&k| constraints.strength(k) >= 1.0)
+        .map(|k| {
+            let [i, j] = constraints.pair(k);
+            ((shape[i] - shape[j]).norm() - constraints.rest_length(k)).powi(2)
+        })
+        .sum();
+    off_ray + stretch
+}
+
+/// Reflects a shape through its least-squares plane: the same outline with
+/// the opposite buckle.
+fn mirror_through_best_plane(shape: &[Vec3]) -> Vec<Vec3> {
+    let centroid = shape.iter().sum::<Vec3>() / shape.len() as f64;
+    let scatter: nalgebra::Matrix3<f64> = shape.iter().map(|p| (p - centroid) * (p - centroid).transpose()).sum();
+    let eig = scatter.symmetric_eigen();
+    let normal: Vec3 = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
+    shape.iter().map(|p| p - normal * (2.0 * (p - centroid).dot(&normal))).collect()
+}
+
 /// What one call of the tracker did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackOutcome {
@@ -242,7 +268,10 @@ impl Tracker {
     }
 
     /// Standard Particle-SfT for the first frame, with no previous shape:
-    /// starts from the maximum-depth shape (see [`crate::init`]) and runs the
+    /// starts from the maximum-depth shape (see [`crate::init`]) and from its
+    /// mirror image through its best-fit plane (the other buckle of a sheet
+    /// whose ends are held), keeps the result that best fits the lines of
+    /// sight and the template ([`fit_cost`]), and runs the
     /// iterations of Algorithm 1 under `params` (typically a larger budget
     /// and a smaller ε than per-frame tracking).
     pub fn infer_from_scratch(
@@ -254,8 +283,18 @@ impl Tracker {
         params.validate()?;
         self.check_sizes(obs, known)?;
         let start = max_depth_start(&self.rest, obs, known)?;
-        self.work.shape.copy_from_slice(&start);
-        Ok(self.work.iterate(&self.init_constraints, obs, known, params))
+        let mut best: Option<(f64, TrackOutcome, Vec<Vec3>)> = None;
+        for candidate in [mirror_through_best_plane(&start), start] {
+            self.work.shape.copy_from_slice(&candidate);
+            let outcome = self.work.iterate(&self.init_constraints, obs, known, params);
+            let cost = fit_cost(&self.work.shape, obs, &self.constraints);
+            if best.as_ref().is_none_or(|b| cost <= b.0) {
+                best = Some((cost, outcome, self.work.shape.clone()));
+            }
+        }
+        let (_, outcome, shape) = best.expect("two starts were tried");
+        self.work.shape.copy_from_slice(&shape);
+        Ok(outcome)
     }
 
     fn check_sizes(&self, obs: &Observations, known: &KnownPoints) -> Result<()> {

@@ -1,0 +1,665 @@
+"""Bad input: every case raises ShapeServoError naming the problem; no Rust panic ever reaches Python."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import COLS, ROWS
+from shapeservo import (
+    Camera,
+    Patch,
+    ShapeController,
+    ShapeServoError,
+    ShapeTracker,
+    Template,
+    TrackingDivergedError,
+    _core,
+    evaluation,
+)
+from shapeservo import synthetic as syn
+
+SHEET = syn.a4_sheet()
+CAM = syn.default_camera()
+N = SHEET.n
+IDS = np.arange(N)
+TRUTH = syn.cylinder_bend(SHEET.rest, 5.0)
+PX = CAM.project(TRUTH)
+GRIP = [syn.grid_patch(ROWS, COLS, side="left"), syn.grid_patch(ROWS, COLS, side="right")]
+PATCHES = [Patch.from_shape(g, TRUTH, np.eye(4)) for g in GRIP]
+POSES = np.stack([np.eye(4), np.eye(4)])
+
+
+def _with(a: np.ndarray, index: tuple[int, ...], value: float) -> np.ndarray:
+    out = np.array(a, dtype=float, copy=True)
+    out[index] = value
+    return out
+
+
+def _tracker(**kw: Any) -> ShapeTracker:
+    return ShapeTracker(SHEET, CAM, **kw)
+
+
+def _controller(**kw: Any) -> ShapeController:
+    return ShapeController(SHEET, PATCHES, **kw)
+
+
+def _pose_stack(first: np.ndarray) -> np.ndarray:
+    return np.stack([first, np.eye(4)])
+
+
+_REFLECTION = np.diag([-1.0, 1.0, 1.0, 1.0])
+_SHEARED = np.eye(4)
+_SHEARED[0, 1] = 0.1
+_SCALED = np.diag([2.0, 2.0, 2.0, 1.0])
+_BAD_LAST_ROW = np.eye(4)
+_BAD_LAST_ROW[3, 0] = 0.5
+_K = CAM.K
+
+TRI = SHEET.triangles
+CASES: list[tuple[str, Callable[[], object], str]] = [
+    # ---- Template: points
+    (
+        "points strings",
+        lambda: Template(np.array([["a", "b", "c"]] * 4)),
+        "points must be a real numeric array",
+    ),
+    ("points complex", lambda: Template(SHEET.rest.astype(complex)), "points must be a real numeric array"),
+    ("points bool", lambda: Template(SHEET.rest > 0), "points must be a real numeric array, got dtype bool"),
+    (
+        "points object",
+        lambda: Template(np.array([[0, 0, 0], [1, 0, 0], [0, "x", 0]], dtype=object)),
+        "real numeric",
+    ),
+    (
+        "points ragged",
+        lambda: Template([[0, 0, 0], [1, 0], [0, 1, 0]]),
+        "points must be a real numeric array",
+    ),
+    ("points (N, 2)", lambda: Template(SHEET.rest[:, :2]), r"points must have shape \(N, 3\), got \(80, 2\)"),
+    ("points 1-D", lambda: Template(SHEET.rest.ravel()), r"points must have shape \(N, 3\)"),
+    ("points NaN", lambda: Template(_with(SHEET.rest, (7, 1), np.nan)), "points contains a non-finite value"),
+    ("points inf", lambda: Template(_with(SHEET.rest, (0, 2), np.inf)), "points contains a non-finite value"),
+    ("points -inf", lambda: Template(_with(SHEET.rest, (0, 0), -np.inf), TRI), "non-finite"),
+    ("duplicate rest", lambda: Template(np.vstack([SHEET.rest, SHEET.rest[5:6]])), "duplicate rest point"),
+    (
+        "duplicate rest, mesh",
+        lambda: Template(np.vstack([SHEET.rest, SHEET.rest[5:6]]), TRI),
+        "duplicate rest",
+    ),
+    ("2 particles", lambda: Template(SHEET.rest[:2]), "at least 3 particles, got 2"),
+    ("0 particles", lambda: Template(np.zeros((0, 3))), "at least 3 particles, got 0"),
+    ("too far apart", lambda: Template(SHEET.rest * 1e200, TRI), "too far apart"),
+    # ---- Template: triangles
+    ("tri out of range", lambda: Template(SHEET.rest, [[0, 1, 80]]), "vertex 80 is out of range"),
+    ("tri negative", lambda: Template(SHEET.rest, [[0, -1, 2]]), "vertex -1 is out of range"),
+    ("tri repeated vertex", lambda: Template(SHEET.rest, [[0, 1, 1]]), "repeated vertex"),
+    ("tri non-integer", lambda: Template(SHEET.rest, [[0, 1, 2.5]]), "integer vertex indices"),
+    (
+        "tri strings",
+        lambda: Template(SHEET.rest, np.array([["0", "1", "2"]])),
+        "triangles must be a real numeric",
+    ),
+    ("tri bool", lambda: Template(SHEET.rest, np.array([[True, False, True]])), "triangles.*dtype bool"),
+    ("tri (M, 2)", lambda: Template(SHEET.rest, [[0, 1]]), r"triangles must have shape \(M, 3\)"),
+    ("tri empty", lambda: Template(SHEET.rest, np.zeros((0, 3), dtype=int)), "no triangles"),
+    ("tri NaN", lambda: Template(SHEET.rest, [[0, 1, np.nan]]), "triangles contains a non-finite"),
+    (
+        "tri uint64 huge",
+        lambda: Template(SHEET.rest, np.array([[0, 1, 2**63 + 5]], dtype=np.uint64)),
+        f"vertex {2**63 + 5} is out of range",
+    ),
+    ("tri float huge", lambda: Template(SHEET.rest, [[0, 1, 1e30]]), "out of range"),
+    (
+        "zero-length edge",
+        lambda: Template(np.array([[0.0, 0, 0], [1e-17, 0, 0], [0, 1, 0]]), [[0, 1, 2]]),
+        r"edge \(0, 1\) has zero rest length",
+    ),
+    (
+        "collinear points",
+        lambda: Template(np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])),
+        "collinear",
+    ),
+    # ---- Template: bending
+    ("bending 0", lambda: Template(SHEET.rest, TRI, bending=0.0), r"bending \(beta\) = 0 is out of range"),
+    (
+        "bending -0.1",
+        lambda: Template(SHEET.rest, TRI, bending=-0.1),
+        r"bending \(beta\) = -0.1 is out of range",
+    ),
+    (
+        "bending 1.5",
+        lambda: Template(SHEET.rest, TRI, bending=1.5),
+        r"bending \(beta\) = 1.5 is out of range",
+    ),
+    ("bending nan", lambda: Template(SHEET.rest, TRI, bending=float("nan")), r"bending \(beta\) = NaN"),
+    ("bending inf", lambda: Template(SHEET.rest, bending=float("inf")), r"bending \(beta\)"),
+    ("grid bending 0", lambda: Template.grid(3, 3, 1.0, 1.0, bending=0.0), r"bending \(beta\)"),
+    ("grid bending nan", lambda: syn.a4_sheet(bending=float("nan")), r"bending \(beta\)"),
+    ("with_bending 2", lambda: SHEET.with_bending(2.0), r"bending \(beta\) = 2"),
+    # ---- Template.grid
+    ("grid 1 row", lambda: Template.grid(1, 5, 1.0, 1.0), "at least 2 rows and 2 columns, got 1 x 5"),
+    ("grid negative", lambda: Template.grid(-3, 5, 1.0, 1.0), "at least 2 rows and 2 columns"),
+    ("grid width nan", lambda: Template.grid(3, 3, float("nan"), 1.0), "width = NaN is out of range"),
+    ("grid height 0", lambda: Template.grid(3, 3, 1.0, 0.0), "height = 0 is out of range"),
+    # ---- Camera
+    ("K zeros", lambda: Camera(np.zeros((3, 3))), "K is singular"),
+    ("K fy 0", lambda: Camera([[600, 0, 320], [0, 0, 240], [0, 0, 1]]), "K is singular"),
+    ("K tiny", lambda: Camera([[1e-7, 0, 0], [0, 1e-7, 0], [0, 0, 1]]), "K is singular"),
+    ("K negative f", lambda: Camera([[-600, 0, 320], [0, 600, 240], [0, 0, 1]]), "non-positive focal"),
+    ("K NaN", lambda: Camera(_with(_K, (0, 2), np.nan)), "K contains a non-finite value"),
+    ("K inf", lambda: Camera(_with(_K, (1, 1), np.inf)), "K contains a non-finite value"),
+    ("K (2, 2)", lambda: Camera(np.eye(2)), r"K must have shape \(3, 3\)"),
+    ("K strings", lambda: Camera(np.full((3, 3), "1")), "K must be a real numeric array"),
+    ("K complex", lambda: Camera(_K.astype(complex)), "K must be a real numeric array"),
+    ("K bool", lambda: Camera(np.eye(3, dtype=bool)), "K must be a real numeric array"),
+    ("K last row", lambda: Camera([[600, 0, 320], [0, 600, 240], [0, 0, 2]]), "last row"),
+    ("K lower", lambda: Camera([[600, 0, 320], [3, 600, 240], [0, 0, 1]]), "upper triangular"),
+    ("dist NaN", lambda: Camera(_K, [np.nan, 0, 0, 0, 0]), "dist contains a non-finite"),
+    ("dist length", lambda: Camera(_K, [0.1, 0.0, 0.0]), "dist must have"),
+    (
+        "dist complex",
+        lambda: Camera(_K, np.array([0.1, 0, 0, 0, 0], dtype=complex)),
+        "dist must be a real numeric",
+    ),
+    ("size 0", lambda: Camera(_K, size=(0, 480)), "size must be"),
+    ("rays NaN", lambda: CAM.rays([[1.0, np.nan]]), "pixels contains a non-finite"),
+    ("rays (N, 3)", lambda: CAM.rays(np.ones((4, 3))), r"pixels must have shape \(N, 2\)"),
+    ("project NaN", lambda: CAM.project([[0.0, np.nan, 1.0]]), "points contains a non-finite"),
+    ("in_image str", lambda: CAM.in_image(np.array([["1", "2"]])), "pixels must be a real numeric"),
+    # ---- ShapeTracker: parameters
+    ("damping 1", lambda: _tracker(damping=1.0), r"damping = 1 is out of range: \[0, 1\)"),
+    ("damping -0.1", lambda: _tracker(damping=-0.1), r"damping = -0.1 is out of range"),
+    ("damping nan", lambda: _tracker(damping=float("nan")), "damping = NaN"),
+    ("eps nan", lambda: _tracker(eps=float("nan")), "eps = NaN is out of range"),
+    ("eps negative", lambda: _tracker(eps=-1e-3), "eps = -0.001 is out of range"),
+    ("max_iters 0", lambda: _tracker(max_iters=0), "max_iters = 0 is out of range"),
+    ("solver_iters 0", lambda: _tracker(solver_iters=0), "solver_iters = 0 is out of range"),
+    ("init_max_iters 0", lambda: _tracker(init_max_iters=0), "init_max_iters = 0 is out of range"),
+    ("init_eps -1", lambda: _tracker(init_eps=-1.0), "init_eps = -1.0 is out of range"),
+    ("init_eps inf", lambda: _tracker(init_eps=float("inf")), "init_eps = inf is out of range"),
+    ("tracker template", lambda: ShapeTracker(SHEET.rest, CAM), "template must be a shapeservo.Template"),
+    ("tracker camera", lambda: ShapeTracker(SHEET, _K), "camera must be a shapeservo.Camera"),
+    # ---- ShapeTracker: ids and pixels
+    ("ids negative", lambda: _tracker().track(PX[:3], [0, 1, -1]), "ids: particle id -1 is out of range"),
+    ("ids too large", lambda: _tracker().track(PX[:3], [0, 1, N]), f"ids: particle id {N} is out of range"),
+    (
+        "ids huge",
+        lambda: _tracker().track(PX[:3], [0, 1, 10**12]),
+        "particle id 1000000000000 is out of range",
+    ),
+    (
+        "ids uint64 huge",
+        lambda: _tracker().track(PX[:3], np.array([0, 1, 2**64 - 1], dtype=np.uint64)),
+        f"particle id {2**64 - 1} is out of range",
+    ),
+    (
+        "ids repeated",
+        lambda: _tracker().track(PX[:3], [4, 1, 4]),
+        "ids: particle id 4 appears more than once",
+    ),
+    ("ids float", lambda: _tracker().track(PX[:3], [0.0, 1.0, 2.0]), "ids must be integer particle ids"),
+    ("ids bool", lambda: _tracker().track(PX[:3], [True, False, True]), "ids must be integer particle ids"),
+    ("ids strings", lambda: _tracker().track(PX[:3], ["0", "1", "2"]), "ids must be integer particle ids"),
+    ("ids 2-D", lambda: _tracker().track(PX[:3], [[0, 1, 2]]), "ids must be a 1-D array"),
+    ("ids ragged", lambda: _tracker().track(PX[:3], [[0, 1], [2]]), "ids must be a real numeric array"),
+    (
+        "pixels/ids lengths",
+        lambda: _tracker().track(PX[:4], [0, 1, 2]),
+        "pixels and ids differ in length: 4 pixels, 3",
+    ),
+    (
+        "pixels empty, ids",
+        lambda: _tracker().track(np.empty((0, 2)), [0, 1, 2]),
+        "differ in length: 0 pixels, 3",
+    ),
+    ("pixels, ids empty", lambda: _tracker().track(PX[:3], []), "differ in length: 3 pixels, 0 ids"),
+    (
+        "pixels NaN",
+        lambda: _tracker().track(_with(PX[:3], (1, 0), np.nan), [0, 1, 2]),
+        "pixels contains a non-finite",
+    ),
+    (
+        "pixels inf",
+        lambda: _tracker().track(_with(PX[:3], (2, 1), np.inf), [0, 1, 2]),
+        "pixels contains a non-finite",
+    ),
+    (
+        "pixels (k, 3)",
+        lambda: _tracker().track(TRUTH[:3], [0, 1, 2]),
+        r"pixels must have shape \(N, 2\), got \(3, 3\)",
+    ),
+    (
+        "pixels complex",
+        lambda: _tracker().track(PX[:3].astype(complex), [0, 1, 2]),
+        "pixels must be a real numeric",
+    ),
+    (
+        "pixels strings",
+        lambda: _tracker().track(PX[:3].astype(str), [0, 1, 2]),
+        "pixels must be a real numeric",
+    ),
+    ("pixels bool", lambda: _tracker().track(PX[:3] > 100, [0, 1, 2]), "pixels must be a real numeric.*bool"),
+    # ---- ShapeTracker: known points
+    (
+        "known NaN",
+        lambda: _tracker().track(PX, IDS, known_ids=[3, 4], known_points=_with(TRUTH[[3, 4]], (1, 2), np.nan)),
+        "known_points contains a non-finite",
+    ),
+    (
+        "known inf",
+        lambda: _tracker().track(PX, IDS, known_ids=[3], known_points=[[np.inf, 0, 0]]),
+        "known_points contains a non-finite",
+    ),
+    (
+        "known_ids alone",
+        lambda: _tracker().track(PX, IDS, known_ids=[3]),
+        "known_ids and known_points must be given",
+    ),
+    (
+        "known_points alone",
+        lambda: _tracker().track(PX, IDS, known_points=TRUTH[:1]),
+        "must be given together",
+    ),
+    (
+        "known lengths",
+        lambda: _tracker().track(PX, IDS, known_ids=[3, 4], known_points=TRUTH[:1]),
+        "known_ids and known_points differ in length: 2 ids, 1 points",
+    ),
+    (
+        "known id too large",
+        lambda: _tracker().track(PX, IDS, known_ids=[N + 5], known_points=TRUTH[:1]),
+        f"known_ids: particle id {N + 5} is out of range",
+    ),
+    (
+        "known id negative",
+        lambda: _tracker().track(PX, IDS, known_ids=[-2], known_points=TRUTH[:1]),
+        "known_ids: particle id -2 is out of range",
+    ),
+    (
+        "known id repeated",
+        lambda: _tracker().track(PX, IDS, known_ids=[3, 3], known_points=TRUTH[:2]),
+        "known_ids: particle id 3 appears more than once",
+    ),
+    (
+        "known points (k, 2)",
+        lambda: _tracker().track(PX, IDS, known_ids=[3], known_points=[[0.0, 0.0]]),
+        r"known_points must have shape \(N, 3\)",
+    ),
+    (
+        "known points complex",
+        lambda: _tracker().track(PX, IDS, known_ids=[3], known_points=TRUTH[3:4].astype(complex)),
+        "known_points must be a real numeric",
+    ),
+    # ---- from scratch
+    (
+        "scratch 2 visible",
+        lambda: _tracker().initialize(PX[:2], [0, 1]),
+        "at least 3 visible or known particles",
+    ),
+    (
+        "scratch 0 visible",
+        lambda: _tracker().initialize(np.empty((0, 2)), []),
+        "at least 3 visible or known particles",
+    ),
+    ("scratch collinear", lambda: _tracker().initialize(PX[:4], [0, 1, 2, 3]), "collinear"),
+    (
+        "scratch 1 visible 1 known",
+        lambda: _tracker().initialize_result(PX[:1], [0], known_ids=[50], known_points=TRUTH[50:51]),
+        "at least 3 visible or known particles",
+    ),
+    ("reset NaN", lambda: _tracker().reset(_with(TRUTH, (10, 1), np.nan)), "shape contains a non-finite"),
+    (
+        "reset wrong n",
+        lambda: _tracker().reset(TRUTH[:-1]),
+        r"shape must have shape \(80, 3\), got \(79, 3\)",
+    ),
+    # ---- ShapeController: construction
+    (
+        "patch 2 particles",
+        lambda: ShapeController(SHEET, [([0, 1], TRUTH[:2])]),
+        "patch 0 is degenerate: fewer than 3",
+    ),
+    ("patch 0 particles", lambda: ShapeController(SHEET, [([], np.zeros((0, 3)))]), "patch 0 is degenerate"),
+    (
+        "patch collinear",
+        lambda: ShapeController(SHEET, [([0, 1, 2], SHEET.rest[:3])]),
+        "patch 0 is degenerate.*collinear",
+    ),
+    (
+        "patch nearly collinear",
+        lambda: ShapeController(SHEET, [PATCHES[0], ([0, 1, 2], np.array([[0, 0, 0], [1, 0, 0], [2, 1e-12, 0.0]]))]),
+        "patch 1 is degenerate.*collinear",
+    ),
+    (
+        "patch id too large",
+        lambda: ShapeController(SHEET, [([0, 1, 99], TRUTH[:3])]),
+        "patch 0 ids: particle id 99",
+    ),
+    (
+        "patch id negative",
+        lambda: ShapeController(SHEET, [([0, -1, 11], TRUTH[:3])]),
+        "patch 0 ids: particle id -1",
+    ),
+    (
+        "patch id repeated",
+        lambda: ShapeController(SHEET, [([0, 11, 0], TRUTH[:3])]),
+        "particle id 0 appears more",
+    ),
+    (
+        "patch lengths",
+        lambda: ShapeController(SHEET, [([0, 1, 11, 12], TRUTH[:3])]),
+        "patch 0 has 4 ids but 3 points",
+    ),
+    (
+        "patch NaN",
+        lambda: ShapeController(SHEET, [([0, 1, 11], np.full((3, 3), np.nan))]),
+        "points_ee contains a non-f",
+    ),
+    (
+        "patch not a pair",
+        lambda: ShapeController(SHEET, [PATCHES[0], 5]),
+        "patch 1 must be a Patch or a pair",
+    ),
+    ("no patches", lambda: ShapeController(SHEET, []), "at least one patch"),
+    ("controller template", lambda: ShapeController(CAM, PATCHES), "template must be a shapeservo.Template"),
+    ("lam 0", lambda: _controller(lam=0.0), r"lam = 0 is out of range: \(0, 1\)"),
+    ("lam 1", lambda: _controller(lam=1.0), r"lam = 1 is out of range: \(0, 1\)"),
+    ("lam -0.5", lambda: _controller(lam=-0.5), "lam = -0.5 is out of range"),
+    ("lam 1.5", lambda: _controller(lam=1.5), "lam = 1.5 is out of range"),
+    ("lam nan", lambda: _controller(lam=float("nan")), "lam = NaN is out of range"),
+    ("eps_c negative", lambda: _controller(eps_c=-0.01), "eps_c = -0.01 is out of range"),
+    ("eps_c inf", lambda: _controller(eps_c=float("inf")), "eps_c = inf is out of range"),
+    ("max_step_m nan", lambda: _controller(max_step_m=float("nan")), "max_step_m = NaN is out of range"),
+    ("max_step_rad -1", lambda: _controller(max_step_rad=-1.0), "max_step_rad = -1 is out of range"),
+    ("fsi solver_iters -1", lambda: _controller(solver_iters=-1), "solver_iters = -1 is out of range"),
+    # ---- ShapeController.step
+    (
+        "cfe sheared",
+        lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_SHEARED)),
+        r"camera_from_ee\[0\].*not orthonormal",
+    ),
+    ("cfe scaled", lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_SCALED)), "not a rigid transform"),
+    ("cfe reflection", lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_REFLECTION)), "reflection"),
+    (
+        "cfe last row",
+        lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_BAD_LAST_ROW)),
+        r"last row is not \[0, 0, 0, 1\]",
+    ),
+    (
+        "cfe NaN",
+        lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_with(np.eye(4), (0, 3), np.nan))),
+        "non-finite",
+    ),
+    (
+        "cfe inf",
+        lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_with(np.eye(4), (1, 1), np.inf))),
+        "non-finite",
+    ),
+    (
+        "cfe count",
+        lambda: _controller().step(TRUTH, TRUTH, np.eye(4)),
+        "camera_from_ee has 1 poses for 2 patches",
+    ),
+    (
+        "cfe (2, 3, 4)",
+        lambda: _controller().step(TRUTH, TRUTH, np.zeros((2, 3, 4))),
+        r"camera_from_ee must have shape",
+    ),
+    (
+        "cfe strings",
+        lambda: _controller().step(TRUTH, TRUTH, np.full((2, 4, 4), "1")),
+        "camera_from_ee must be a real",
+    ),
+    (
+        "desired NaN",
+        lambda: _controller().step(TRUTH, _with(TRUTH, (3, 0), np.nan), POSES),
+        "desired contains a non-f",
+    ),
+    (
+        "desired inf",
+        lambda: _controller().step(TRUTH, _with(TRUTH, (3, 0), -np.inf), POSES),
+        "desired contains a non-f",
+    ),
+    (
+        "tracked NaN",
+        lambda: _controller().step(_with(TRUTH, (0, 0), np.nan), TRUTH, POSES),
+        "tracked contains a non-f",
+    ),
+    (
+        "desired wrong n",
+        lambda: _controller().step(TRUTH, TRUTH[:79], POSES),
+        r"desired must have shape \(80, 3\)",
+    ),
+    (
+        "tracked (n, 2)",
+        lambda: _controller().step(TRUTH[:, :2], TRUTH, POSES),
+        r"tracked must have shape \(80, 3\)",
+    ),
+    (
+        "desired complex",
+        lambda: _controller().step(TRUTH, TRUTH.astype(complex), POSES),
+        "desired must be a real",
+    ),
+    ("desired bool", lambda: _controller().step(TRUTH, TRUTH > 0, POSES), "desired must be a real numeric"),
+    ("step overflow", lambda: _controller().step(TRUTH * 1e200, TRUTH, POSES), "too large"),
+    # ---- Patch.from_shape
+    ("grasp reflection", lambda: Patch.from_shape(GRIP[0], TRUTH, _REFLECTION), "reflection"),
+    ("grasp sheared", lambda: Patch.from_shape(GRIP[0], TRUTH, _SHEARED), "not orthonormal"),
+    ("grasp NaN", lambda: Patch.from_shape(GRIP[0], TRUTH, np.full((4, 4), np.nan)), "non-finite"),
+    ("grasp two poses", lambda: Patch.from_shape(GRIP[0], TRUTH, POSES), "one"),
+    (
+        "grasp id too large",
+        lambda: Patch.from_shape([0, 1, 999], TRUTH, np.eye(4)),
+        "particle id 999 is out of range",
+    ),
+    ("grasp id repeated", lambda: Patch.from_shape([0, 1, 1], TRUTH, np.eye(4)), "appears more than once"),
+    # ---- _core helpers
+    ("rigid_fit collinear", lambda: _core.rigid_fit(SHEET.rest[:3], TRUTH[:3]), "collinear"),
+    ("rigid_fit too few", lambda: _core.rigid_fit(TRUTH[:2], TRUTH[:2]), "fewer than 3"),
+    (
+        "rigid_fit lengths",
+        lambda: _core.rigid_fit(TRUTH[:4], TRUTH[:3]),
+        "target points: expected 4 entries, got 3",
+    ),
+    ("pose_error not rigid", lambda: _core.pose_error(np.zeros((4, 4))), "not a rigid transform"),
+    ("pose_error reflection", lambda: _core.pose_error(_REFLECTION), "reflection"),
+    ("pose_error (3, 3)", lambda: _core.pose_error(np.eye(3)), r"must have shape \(4, 4\)"),
+    ("from_pose_error 5", lambda: _core.from_pose_error(np.zeros(5)), "6 finite numbers"),
+    (
+        "from_pose_error NaN",
+        lambda: _core.from_pose_error(_with(np.zeros(6), (4,), np.nan)),
+        "6 finite numbers",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "match"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_raises_shapeservo_error(call: Callable[[], object], match: str) -> None:
+    with pytest.raises(ShapeServoError, match=match) as info:
+        call()
+    assert isinstance(info.value, ValueError)
+
+
+def test_case_names_are_unique() -> None:
+    names = [c[0] for c in CASES]
+    assert len(names) == len(set(names))
+
+
+def test_shapeservo_error_is_a_value_error() -> None:
+    assert issubclass(ShapeServoError, ValueError)
+    assert not issubclass(TrackingDivergedError, ShapeServoError)
+
+
+# ----------------------------------------------------------- datasets
+
+
+def _write_dataset(path, **override: Any) -> None:
+    frames, n = 3, 12
+    data: dict[str, Any] = {
+        "P_gt": np.ones((frames, 3, n)),
+        "q_px": np.ones((frames, 2, n)),
+        "vis": np.ones((frames, n), dtype=bool),
+        "K": _K,
+        "units": np.array("mm"),
+        "template_frame": np.array(0),
+    }
+    data.update(override)
+    data = {k: v for k, v in data.items() if v is not None}
+    np.savez(path, **data)
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ({"vis": None}, "lacks key 'vis"),
+        ({"K": None}, "lacks key 'K"),
+        ({"q_px": np.ones((3, 2, 11))}, r"disagree"),
+        ({"vis": np.ones((3, 11), dtype=bool)}, r"disagree"),
+        ({"P_gt": np.ones((3, 2, 12))}, r"disagree"),
+        ({"units": np.array("inch")}, "unknown units.*inch"),
+    ],
+    ids=["no vis", "no K", "q_px", "vis", "P_gt", "units"],
+)
+def test_bad_dataset(tmp_path, override: dict[str, Any], match: str) -> None:
+    path = tmp_path / "bad.npz"
+    _write_dataset(path, **override)
+    with pytest.raises(ShapeServoError, match=match):
+        evaluation.load_sft_dataset(path)
+
+
+def test_missing_and_garbage_dataset(tmp_path) -> None:
+    with pytest.raises(ShapeServoError, match="cannot read dataset"):
+        evaluation.eval_sft(tmp_path / "nope.npz")
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"definitely not a zip file")
+    with pytest.raises(ShapeServoError, match="cannot read dataset"):
+        evaluation.load_sft_dataset(garbage)
+
+
+# ----------------------------------------------------------- no panic on weird-but-legal input
+
+
+def _finite_or_bad_input(call: Callable[[], object]) -> object:
+    """Runs call: a ShapeServoError is fine, any other exception (a pyo3 PanicException
+    included, which is a BaseException) fails, and every number it returns must be finite."""
+    try:
+        out = call()
+    except ShapeServoError:
+        return None
+    except BaseException as exc:  # PanicException derives from BaseException
+        pytest.fail(f"raised {type(exc).__module__}.{type(exc).__name__}: {exc}")
+    if dataclasses.is_dataclass(out):
+        values = [getattr(out, f.name) for f in dataclasses.fields(out)]
+    elif isinstance(out, tuple):
+        values = list(out)
+    else:
+        values = [out]
+    for v in values:
+        if isinstance(v, np.ndarray | float) and not isinstance(v, bool):
+            assert np.all(np.isfinite(v)), f"returned non-finite numbers: {v}"
+    return out
+
+
+def test_the_no_panic_check_detects_non_finite_output_and_other_errors() -> None:
+    with pytest.raises(AssertionError, match="non-finite"):
+        _finite_or_bad_input(lambda: np.array([1.0, np.nan]))
+    with pytest.raises(pytest.fail.Exception, match="RuntimeError"):
+        _finite_or_bad_input(lambda: (_ for _ in ()).throw(RuntimeError("boom")))
+    assert _finite_or_bad_input(lambda: _core.pose_error(np.zeros((4, 4)))) is None
+
+
+WEIRD: list[tuple[str, Callable[[], object]]] = [
+    ("all pixels identical, scratch", lambda: _tracker().initialize_result(np.tile(PX[:1], (N, 1)), IDS)),
+    ("all pixels identical, track", lambda: _tracker().track(np.tile(PX[:1], (N, 1)), IDS)),
+    (
+        "all pixels identical + known",
+        lambda: _tracker().initialize_result(
+            np.tile(PX[:1], (N, 1)), IDS, known_ids=[0, 9, 79], known_points=TRUTH[[0, 9, 79]]
+        ),
+    ),
+    (
+        "pixels on one line",
+        lambda: _tracker().initialize_result(np.column_stack([np.linspace(0, 640, N), np.full(N, 240.0)]), IDS),
+    ),
+    ("pixels far outside", lambda: _tracker().initialize_result(PX * 1e9, IDS)),
+    (
+        "pixels 1e300",
+        lambda: _tracker().initialize_result(np.full((N, 2), 1e300) * (1 + np.arange(2 * N).reshape(N, 2)), IDS),
+    ),
+    ("pixels negative far", lambda: _tracker().track(-PX * 1e6, IDS)),
+    (
+        "known points behind camera",
+        lambda: _tracker().initialize_result(PX, IDS, known_ids=[0, 1, 2], known_points=-TRUTH[:3]),
+    ),
+    (
+        "known points only",
+        lambda: _tracker().initialize_result(np.empty((0, 2)), [], known_ids=IDS, known_points=TRUTH),
+    ),
+    (
+        "known points inconsistent",
+        lambda: _tracker().track(PX, IDS, known_ids=[0, 79], known_points=[[0, 0, 0.5], [0, 0, 0.5 + 1e-9]]),
+    ),
+    (
+        "known = visible",
+        lambda: _tracker().track(PX[:8], list(range(8)), known_ids=list(range(8)), known_points=TRUTH[:8]),
+    ),
+    ("one iteration", lambda: _tracker(max_iters=1, init_max_iters=1).initialize_result(PX, IDS)),
+    ("no damping", lambda: _tracker(damping=0.0).track(PX, IDS)),
+    ("eps 0", lambda: _tracker(eps=0.0, max_iters=50).track(PX, IDS)),
+    (
+        "isolated particle",
+        lambda: ShapeTracker(Template(np.vstack([SHEET.rest, [[3.0, 3.0, 3.0]]]), TRI), CAM).initialize_result(PX, IDS),
+    ),
+    (
+        "tiny template",
+        lambda: ShapeTracker(Template([[0, 0, 0], [1e-6, 0, 0], [0, 1e-6, 0]]), CAM).initialize_result(
+            PX[:3], [0, 1, 2]
+        ),
+    ),
+    ("huge distances", lambda: ShapeTracker(Template(SHEET.rest * 1e6, TRI), CAM).initialize_result(PX, IDS)),
+    ("desired one point", lambda: _controller().step(TRUTH, np.zeros((N, 3)), POSES)),
+    ("tracked = desired = 0", lambda: _controller().step(np.zeros((N, 3)), np.zeros((N, 3)), POSES)),
+    ("desired far away", lambda: _controller().step(TRUTH, TRUTH + 1e6, POSES)),
+    ("cfe far away", lambda: _controller().step(TRUTH, TRUTH, _pose_stack(_with(np.eye(4), (0, 3), 1e9)))),
+    ("same patch twice", lambda: ShapeController(SHEET, [PATCHES[0], PATCHES[0]]).step(TRUTH, -TRUTH, POSES)),
+    ("fsi no projection", lambda: _controller(solver_iters=0).step(TRUTH, -TRUTH, POSES)),
+    (
+        "zero step limits",
+        lambda: _controller(max_step_m=0.0, max_step_rad=0.0, eps_c=0.0).step(TRUTH, TRUTH, POSES),
+    ),
+    ("rigid_fit coincident target", lambda: _core.rigid_fit(TRUTH[:5], np.zeros((5, 3)))),
+    (
+        "pose_error near-pi",
+        lambda: _core.pose_error(_core.from_pose_error(np.array([0, 0, 0, np.pi, 0, 0.0]))),
+    ),
+]
+
+
+@pytest.mark.parametrize("call", [w[1] for w in WEIRD], ids=[w[0] for w in WEIRD])
+def test_weird_but_legal_input_never_panics(call: Callable[[], object]) -> None:
+    _finite_or_bad_input(call)
+
+
+def test_overflowing_warm_start_raises_diverged_and_keeps_the_previous_shape() -> None:
+    tracker = _tracker()
+    tracker.reset(TRUTH)
+    with pytest.raises(TrackingDivergedError, match="not finite"):
+        tracker.track(PX, IDS, known_ids=[0], known_points=[[1e300, 1e300, 1e300]])
+    np.testing.assert_array_equal(tracker.shape, TRUTH)
+    # the tracker still works afterwards
+    assert np.all(np.isfinite(tracker.track(PX, IDS).shape))
+
+
+@pytest.mark.xfail(strict=True, reason="Rust binding: _core.rigid_fit does not check its inputs are finite")
+@pytest.mark.parametrize("scale", [np.nan, np.inf, 1e300], ids=["nan", "inf", "1e300"])
+def test_rigid_fit_of_non_finite_or_overflowing_points(scale: float) -> None:
+    _finite_or_bad_input(lambda: _core.rigid_fit(TRUTH[:4] * scale, TRUTH[:4]))
+
+
+@pytest.mark.xfail(strict=True, reason="Rust: from_pose_error of a huge finite angle returns NaN")
+def test_from_pose_error_of_a_huge_angle() -> None:
+    _finite_or_bad_input(lambda: _core.from_pose_error(np.array([0, 0, 0, 1e300, 0, 0.0])))

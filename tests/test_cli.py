@@ -1,0 +1,162 @@
+"""The ``shapeservo`` command line, run as ``python -m shapeservo`` in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapeservo
+from shapeservo import Camera, evaluation
+from shapeservo import synthetic as syn
+
+K_KINECT = np.array([[528.0144, 0.0, 320.0], [0.0, 528.0144, 240.0], [0.0, 0.0, 1.0]])
+CURVATURES = (0.0, 4.0, -5.0, 6.0, -3.0)  # frame 0 is the flat template
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "shapeservo", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def check_report_schema(report: dict, n_frames: int) -> None:
+    """The JSON written by --out: frames[frame, rmse_mm, iterations, ms], mean_rmse_mm, median_ms."""
+    assert set(report) >= {"frames", "mean_rmse_mm", "median_ms"}
+    assert isinstance(report["frames"], list) and len(report["frames"]) == n_frames
+    for row in report["frames"]:
+        assert set(row) == {"frame", "rmse_mm", "iterations", "ms"}
+        assert isinstance(row["frame"], int) and isinstance(row["iterations"], int)
+        assert isinstance(row["rmse_mm"], float) and np.isfinite(row["rmse_mm"]) and row["rmse_mm"] >= 0
+        assert isinstance(row["ms"], float) and np.isfinite(row["ms"]) and row["ms"] >= 0
+        assert row["iterations"] >= 1
+    rmses = [r["rmse_mm"] for r in report["frames"]]
+    assert report["mean_rmse_mm"] == pytest.approx(float(np.mean(rmses)))
+    assert report["median_ms"] == pytest.approx(float(np.median([r["ms"] for r in report["frames"]])))
+
+
+@pytest.fixture(scope="module")
+def synthetic_npz(tmp_path_factory) -> tuple[Path, np.ndarray]:
+    """A small dataset in the Kinect-paper layout, from exact cylinder bends of a scattered sheet."""
+    rng = np.random.default_rng(8)
+    grid = syn.a4_sheet(rows=7, cols=9).rest
+    rest = grid + np.column_stack([rng.uniform(-0.004, 0.004, (len(grid), 2)), np.zeros(len(grid))])
+    shapes = np.stack([syn.cylinder_bend(rest, k, depth=0.55) for k in CURVATURES])  # (F, N, 3) m
+    camera = Camera(K_KINECT)
+    pixels = np.stack([camera.project(s) for s in shapes])  # (F, N, 2)
+    vis = np.ones((len(shapes), len(rest)), dtype=bool)
+    vis[2, rng.choice(len(rest), 15, replace=False)] = False  # some particles unseen in frame 2
+    pixels[2][~vis[2]] = -1e4  # where they are does not matter
+    path = tmp_path_factory.mktemp("data") / "synthetic_paper.npz"
+    np.savez(
+        path,
+        P_gt=np.transpose(shapes, (0, 2, 1)) * 1e3,
+        q_px=np.transpose(pixels, (0, 2, 1)),
+        vis=vis,
+        K=K_KINECT,
+        units=np.array("mm"),
+        template_frame=np.array(0),
+    )
+    return path, shapes
+
+
+def test_version() -> None:
+    out = run_cli("--version")
+    assert out.returncode == 0
+    assert out.stdout.strip() == f"shapeservo {shapeservo.__version__}"
+    assert re.fullmatch(r"\d+\.\d+\.\d+.*", shapeservo.__version__)
+
+
+def test_help_lists_the_commands() -> None:
+    out = run_cli("--help")
+    assert out.returncode == 0
+    assert "eval-sft" in out.stdout and "demo" in out.stdout
+    sub = run_cli("eval-sft", "--help")
+    assert sub.returncode == 0 and "--out" in sub.stdout and "--beta" in sub.stdout
+
+
+def test_no_command_is_a_usage_error() -> None:
+    out = run_cli()
+    assert out.returncode == 2
+    assert "usage" in out.stderr.lower()
+
+
+def test_demo_prints_accuracy_and_speed(tmp_path) -> None:
+    out_json = tmp_path / "demo.json"
+    out = run_cli("demo", "--frames", "20", "--out", str(out_json))
+    assert out.returncode == 0, out.stderr
+    m = re.search(r"RMSE mean ([\d.]+) mm, max ([\d.]+) mm; median ([\d.]+) ms", out.stdout)
+    assert m, out.stdout
+    mean_mm, max_mm, median_ms = (float(v) for v in m.groups())
+    assert 0 < mean_mm <= max_mm <= 5.0
+    assert 0 < median_ms < 1000
+    report = json.loads(out_json.read_text())
+    check_report_schema(report, 20)
+    assert report["mean_rmse_mm"] == pytest.approx(mean_mm, abs=1e-3)
+    assert max(r["rmse_mm"] for r in report["frames"]) == pytest.approx(max_mm, abs=1e-3)
+
+
+def test_demo_verbose_prints_every_frame() -> None:
+    out = run_cli("demo", "--frames", "5", "--verbose")
+    assert out.returncode == 0, out.stderr
+    rows = [line for line in out.stdout.splitlines() if re.match(r"^\s*\d+\s+[\d.]+\s+\d+\s+[\d.]+$", line)]
+    assert [int(r.split()[0]) for r in rows] == list(range(5))
+
+
+def test_eval_sft_on_a_synthetic_dataset(tmp_path, synthetic_npz) -> None:
+    path, _ = synthetic_npz
+    out_json = tmp_path / "sft.json"
+    out = run_cli("eval-sft", str(path), "--out", str(out_json))
+    assert out.returncode == 0, out.stderr
+    assert "mean RMSE" in out.stdout and f"wrote {out_json}" in out.stdout
+    report = json.loads(out_json.read_text())
+    check_report_schema(report, len(CURVATURES) - 1)
+    assert [r["frame"] for r in report["frames"]] == list(range(1, len(CURVATURES)))
+    assert report["mean_rmse_mm"] <= 2.0
+    assert max(r["rmse_mm"] for r in report["frames"]) <= 3.0
+    # the same numbers as the library call (timings aside)
+    lib = evaluation.eval_sft(path, bending=float(_default_beta()))
+    np.testing.assert_allclose([f.rmse_mm for f in lib.frames], [r["rmse_mm"] for r in report["frames"]], rtol=1e-9)
+
+
+def _default_beta() -> float:
+    from shapeservo.cli import build_parser
+
+    return build_parser().parse_args(["eval-sft", "x"]).beta
+
+
+def test_eval_sft_units(tmp_path, synthetic_npz) -> None:
+    """The same dataset stored in metres reports the same errors in millimetres."""
+    path, _ = synthetic_npz
+    with np.load(path) as data:
+        fields = dict(data)
+    in_mm = evaluation.eval_sft(path)
+    metres = tmp_path / "metres.npz"
+    np.savez(metres, **{**fields, "P_gt": fields["P_gt"] * 1e-3, "units": np.array("m")})
+    in_m = evaluation.eval_sft(metres)
+    np.testing.assert_allclose([f.rmse_mm for f in in_m.frames], [f.rmse_mm for f in in_mm.frames], rtol=1e-6)
+    assert in_mm.mean_rmse_mm > 0.05  # millimetres, not metres: noiseless inference is not exact
+
+
+def test_eval_sft_missing_file_fails_cleanly(tmp_path) -> None:
+    missing = tmp_path / "does_not_exist.npz"
+    out = run_cli("eval-sft", str(missing))
+    assert out.returncode != 0
+    assert "cannot read dataset" in out.stderr and str(missing) in out.stderr
+    assert "Traceback" not in out.stderr
+    assert out.stdout == ""
+
+
+def test_eval_sft_bad_beta_fails_cleanly(synthetic_npz) -> None:
+    path, _ = synthetic_npz
+    out = run_cli("eval-sft", str(path), "--beta", "1.5")
+    assert out.returncode != 0
+    assert "bending" in out.stderr and "Traceback" not in out.stderr

@@ -1,0 +1,69 @@
+"""From-scratch Shape-from-Template on the real Kinect-paper frames (10 frames, 90 points)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import kinect_path_or_skip
+from shapeservo import evaluation
+
+TARGET_MEAN_RMSE_MM = 3.5  # the issue's accuracy target on this subset
+
+
+@pytest.fixture(scope="module")
+def kinect_report() -> evaluation.Report:
+    return evaluation.eval_sft(kinect_path_or_skip())
+
+
+def test_dataset_layout() -> None:
+    data = evaluation.load_sft_dataset(kinect_path_or_skip())
+    assert data["P_gt"].shape == (10, 3, 90)
+    assert data["q_px"].shape == (10, 2, 90)
+    assert data["vis"].shape == (10, 90) and data["vis"].all()
+    assert str(data["units"]) == "mm" and int(data["template_frame"]) == 0
+
+
+def test_every_frame_is_finite(kinect_report: evaluation.Report) -> None:
+    assert [f.frame for f in kinect_report.frames] == list(range(1, 10))
+    for f in kinect_report.frames:
+        assert np.isfinite(f.rmse_mm) and f.rmse_mm > 0
+        assert np.isfinite(f.ms) and f.ms >= 0
+        assert f.iterations >= 1
+    # no frame fell into a mirrored or collapsed shape (those are tens of mm off)
+    assert kinect_report.max_rmse_mm < 10.0
+
+
+def test_mean_rmse_meets_the_target(kinect_report: evaluation.Report) -> None:
+    per_frame = ", ".join(f"{f.rmse_mm:.2f}" for f in kinect_report.frames)
+    assert kinect_report.mean_rmse_mm <= TARGET_MEAN_RMSE_MM, (
+        f"mean RMSE {kinect_report.mean_rmse_mm:.3f} mm > {TARGET_MEAN_RMSE_MM} mm (frames: {per_frame})"
+    )
+
+
+def test_cli_json_matches_the_schema(tmp_path, kinect_report: evaluation.Report) -> None:
+    out_json = tmp_path / "kinect.json"
+    out = subprocess.run(
+        [sys.executable, "-m", "shapeservo", "eval-sft", str(kinect_path_or_skip()), "--out", str(out_json)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out_json.read_text())
+    assert set(report) == {"frames", "mean_rmse_mm", "median_ms"}
+    assert len(report["frames"]) == 9
+    for row in report["frames"]:
+        assert set(row) == {"frame", "rmse_mm", "iterations", "ms"}
+        assert isinstance(row["frame"], int) and isinstance(row["iterations"], int)
+        assert isinstance(row["rmse_mm"], float) and np.isfinite(row["rmse_mm"])
+        assert isinstance(row["ms"], float) and row["ms"] >= 0
+    assert [r["frame"] for r in report["frames"]] == list(range(1, 10))
+    assert report["mean_rmse_mm"] == pytest.approx(np.mean([r["rmse_mm"] for r in report["frames"]]))
+    assert report["median_ms"] == pytest.approx(np.median([r["ms"] for r in report["frames"]]))
+    assert np.isfinite(report["mean_rmse_mm"]) and report["mean_rmse_mm"] < 10.0
+    assert f"mean RMSE {report['mean_rmse_mm']:.3f} mm" in out.stdout

@@ -1,0 +1,104 @@
+"""Scenario files: built-ins load, bad input is refused before anything runs, naming the key and value."""
+
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pytest
+import tomllib
+from shapeservo.cli import main
+from shapeservo.errors import ShapeServoError
+from shapeservo.scenario import builtin_names, load_scenario, parse_scenario
+from shapeservo.servo import build_setup, simulate
+
+BUILTINS = ("a4-sheet", "panda-sheet", "shoe-sole")
+
+
+def _raw(name: str) -> dict[str, Any]:
+    text = (resources.files("shapeservo") / "scenarios" / f"{name}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def test_builtins_are_shipped_and_load() -> None:
+    assert set(BUILTINS) <= set(builtin_names())
+    a4 = load_scenario("a4-sheet")
+    assert a4.template.n == 64 and a4.template.model_bending == 0.3 and a4.template.true_bending == 1.0
+    assert a4.matches == (1, 10) and a4.sigma_px == 3.0 and len(a4.arms) == 2
+    sole = load_scenario("shoe-sole")
+    assert sole.template.n == 30 and sole.matches == (1, 5)
+    assert (sole.template.model_bending, sole.template.true_bending) == (0.5, 0.8)
+    panda = load_scenario("panda-sheet")
+    assert panda.template.n == 48 and len(panda.arms) == 1 and len(panda.fixed_patches) == 1
+
+
+def test_a4_initial_and_desired_share_patch_poses_but_differ_in_shape() -> None:
+    st = build_setup(load_scenario("a4-sheet"))
+    import numpy as np
+
+    for arm, q0, q1 in zip(st.arms, st.q_initial, st.q_desired, strict=True):
+        assert np.abs(arm.fk(q0) - arm.fk(q1)).max() < 1e-6
+    ids = st.pinned_ids
+    assert np.abs(st.initial_shape[ids] - st.desired_shape[ids]).max() < 1e-9
+    assert np.linalg.norm(st.initial_shape - st.desired_shape, axis=1).max() >= 0.050
+
+
+def test_unknown_builtin_lists_available() -> None:
+    with pytest.raises(ShapeServoError, match=r"unknown built-in scenario 'nope'; available: a4-sheet.*shoe-sole"):
+        load_scenario("nope")
+
+
+def _set(d: dict[str, Any], path: tuple[Any, ...], value: Any) -> dict[str, Any]:
+    out = copy.deepcopy(d)
+    node: Any = out
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    return out
+
+
+BAD = [
+    (("colour",), "red", r"unknown key colour = 'red'"),
+    (("control", "lamda"), 0.2, r"unknown key control.lamda"),
+    (("control", "lam"), 1.0, r"control.lam = 1.0 is out of range \(0.0, 1.0\)"),
+    (("control", "lam"), 0.0, r"control.lam = 0.0 is out of range"),
+    (("control", "lam"), "big", r"control.lam = 'big' must be a number"),
+    (("noise", "sigma_px"), -1.0, r"noise.sigma_px = -1.0 is out of range"),
+    (("noise", "matches"), [5, 1], r"noise.matches = \[5, 1\]"),
+    (("arms", 0, "patch"), [24, 25], r"arms\[0\].patch = \[24, 25\]: a patch needs at least 3 particles"),
+    (("arms", 0, "patch"), [24, 25, 64], r"arms\[0\].patch: particle id 64 is outside the template"),
+    (("arms", 0, "robot"), "ur5", r"arms\[0\].robot = 'ur5' must be one of"),
+    (("tracker", "max_iters"), 1.5, r"tracker.max_iters = 1.5 must be an integer"),
+    (
+        ("arms", 0, "world_from_base"),
+        {"matrix": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]},
+        r"arms\[0\].world_from_base.matrix = .* is not a rigid transform",
+    ),
+    (("desired", "patches", "left"), {"positon": [0, 0, 0]}, r"unknown key desired.patches.left.positon"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "message"), BAD, ids=[".".join(map(str, b[0])) for b in BAD])
+def test_bad_input_is_refused_naming_key_and_value(path: tuple[Any, ...], value: Any, message: str) -> None:
+    with pytest.raises(ShapeServoError, match=message):
+        parse_scenario(_set(_raw("a4-sheet"), path, value))
+
+
+def test_unreachable_initial_pose_is_refused_before_the_run() -> None:
+    data = _set(_raw("a4-sheet"), ("initial", "patches", "left"), {"position": [-0.10, 0.0, 2.5]})
+    s = parse_scenario(data)
+    with pytest.raises(ShapeServoError, match=r"initial.patches.left: arm 'left' cannot reach this pose"):
+        simulate(s, iterations=1)
+
+
+def test_cli_refuses_bad_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = (resources.files("shapeservo") / "scenarios" / "a4-sheet.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("sigma_px = 3.0", "sigma_px = -3.0"))
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "out"), "-q"]) == 2
+    assert "noise.sigma_px = -3.0 is out of range" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert main(["simulate", "no-such-scenario", "-q"]) == 2
+    assert "available: a4-sheet" in capsys.readouterr().err

@@ -1,0 +1,97 @@
+"""Closed-loop shape servoing in simulation: short runs of every built-in scenario, outputs, failures."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapeservo.cli import main
+from shapeservo.scenario import load_scenario
+from shapeservo.servo import build_setup, simulate
+
+RESULT_KEYS = {
+    "scenario",
+    "seed",
+    "iterations",
+    "converged",
+    "final_max_servo_error_mm",
+    "final_max_tracking_error_mm",
+    "max_servo_error_mm",
+    "max_tracking_error_mm",
+    "tracking_ms_median",
+    "control_ms_median",
+    "ik_ms_median",
+    "loop_ms_median",
+    "tracking_diverged",
+    "stopped",
+    "message",
+}
+
+
+@pytest.mark.parametrize(
+    ("name", "iterations", "bound_mm"),
+    [("a4-sheet", 60, 1.0), ("shoe-sole", 40, 10.0), ("panda-sheet", 40, 2.0)],
+)
+def test_builtin_short_run_servo_error_falls(name: str, iterations: int, bound_mm: float) -> None:
+    r = simulate(name, seed=0, iterations=iterations)
+    assert r.stopped is None and not r.tracking_diverged
+    assert r.initial_max_servo_error_mm > 40.0
+    assert r.final_max_servo_error_mm < 0.1 * r.initial_max_servo_error_mm
+    assert r.converged and r.final_max_servo_error_mm <= bound_mm
+    assert len(r.max_servo_error_mm) == r.iterations == len(r.max_tracking_error_mm)
+    assert 0.0 < r.final_max_tracking_error_mm < 50.0
+    assert r.loop_ms_median < 20.0  # the 5 ms target is checked by benches/bench_loop.py
+
+
+def test_cli_writes_every_output(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    rc = main(["simulate", "shoe-sole", "--seed", "1", "--iterations", "40", "--out", str(out), "-q"])
+    assert rc == 0
+    d = json.loads((out / "result.json").read_text())
+    assert set(d) >= RESULT_KEYS
+    assert d["scenario"] == "shoe-sole" and d["seed"] == 1 and d["converged"] is True
+    assert len(d["max_servo_error_mm"]) == d["iterations"]
+    for f in ("errors.png", "shapes.png"):
+        assert (out / f).stat().st_size > 10_000
+    tr = np.load(out / "trajectory.npz")
+    k = d["iterations"]
+    assert tr["true"].shape == (k + 1, 30, 3) and tr["tracked"].shape == (k, 30, 3)
+    assert tr["predicted"].shape == (k, 30, 3) and tr["q"].shape == (k + 1, 14)
+    err = np.linalg.norm(tr["true"][-1] - tr["desired_true"], axis=1).max() * 1000
+    assert err == pytest.approx(d["final_max_servo_error_mm"])
+
+
+def test_not_converged_exits_non_zero(tmp_path: Path) -> None:
+    rc = main(["simulate", "a4-sheet", "--iterations", "3", "--out", str(tmp_path), "-q"])
+    assert rc == 1
+    d = json.loads((tmp_path / "result.json").read_text())
+    assert d["converged"] is False and d["iterations"] == 3 and d["final_max_servo_error_mm"] > 10
+
+
+def test_diverging_tracker_is_flagged(tmp_path: Path) -> None:
+    s = load_scenario("a4-sheet")
+    s = replace(s, tracker=replace(s.tracker, divergence_mm=0.5))
+    r = simulate(s, iterations=20, out_dir=tmp_path)
+    assert r.tracking_diverged and not r.converged
+    assert "tracking diverged at iteration 0" in r.message
+    assert json.loads((tmp_path / "result.json").read_text())["tracking_diverged"] is True
+
+
+def test_unreachable_target_stops_naming_the_arm() -> None:
+    s = load_scenario("a4-sheet")
+    st = build_setup(s)
+    right = st.arms[1]
+    real_ik = right.ik
+
+    def ik_far(target: np.ndarray, q0: np.ndarray, **kw: object):  # type: ignore[no-untyped-def]
+        far = np.array(target, dtype=float)
+        far[:3, 3] += 5.0 * np.array([0.0, 0.0, 1.0])  # 5 m away: out of the arm's reach
+        return real_ik(far, q0, **kw)
+
+    right.ik = ik_far  # type: ignore[method-assign]
+    r = simulate(s, iterations=10, setup=st)
+    assert r.stopped == "ik" and not r.converged
+    assert "arm 'right' cannot reach its next pose" in r.message
