@@ -64,8 +64,8 @@ fn patches(rows: usize, cols: usize) -> Vec<usize> {
 /// Noise-free observations of `ids` on `truth` (lines of sight through the points).
 fn observe(truth: &[Vec3], mut ids: Vec<usize>) -> Observations {
     ids.sort_unstable();
-    let rays = ids.iter().map(|&i| truth[i]).collect();
-    Observations::new(ids, rays, truth.len()).expect("valid observations")
+    let rays: Vec<Vec3> = ids.iter().map(|&i| truth[i]).collect();
+    Observations::new(ids, &rays, truth.len()).expect("valid observations")
 }
 
 fn known(truth: &[Vec3], ids: &[usize]) -> KnownPoints {

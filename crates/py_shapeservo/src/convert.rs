@@ -105,7 +105,7 @@ pub fn points_to_py<'py>(py: Python<'py>, p: &[Vec3]) -> Bound<'py, PyArray2<f64
 
 /// Rigid transforms into an (M, 4, 4) array.
 pub fn poses_to_py<'py>(py: Python<'py>, p: &[Isometry3<f64>]) -> Bound<'py, PyArray3<f64>> {
-    let flat: Vec<f64> = p.iter().flat_map(|t| matrix_row_major(t)).collect();
+    let flat: Vec<f64> = p.iter().flat_map(matrix_row_major).collect();
     PyArray1::from_vec(py, flat).reshape([p.len(), 4, 4]).expect("length is 16 M")
 }
 

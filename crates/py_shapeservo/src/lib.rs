@@ -2,6 +2,9 @@
 //! arrays, releases the GIL around the heavy calls, and maps core errors onto
 //! `shapeservo.errors.ShapeServoError`. Nothing else lives here.
 
+// pyo3 hands the extracted arguments over by value.
+#![allow(clippy::needless_pass_by_value)]
+
 mod control;
 mod convert;
 mod template;
