@@ -24,7 +24,8 @@ def main() -> None:
     s = replace(s, tolerance_mm=1e-9)
     r = simulate(s, seed=a.seed, iterations=a.iterations)
     print(
-        f"{a.scenario}: {r.iterations} iterations, {len(s.arms)} arm(s), final servo {r.final_max_servo_error_mm:.3f} mm"
+        f"{a.scenario}: {r.iterations} iterations, {len(s.arms)} arm(s), "
+        f"final servo {r.final_max_servo_error_mm:.3f} mm"
     )
     print(f"  tracking  median {r.tracking_ms_median:7.3f} ms")
     print(f"  control   median {r.control_ms_median:7.3f} ms")

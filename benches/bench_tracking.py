@@ -123,7 +123,7 @@ def _fixed_inputs(rows: int, cols: int, seed: int = 0):
 
 def per_iteration(rows: int, cols: int, rust_iters: int, numpy_iters: int, repeats: int) -> dict[str, float]:
     """Per-iteration time (µs) of Algorithm 1 in Rust and NumPy on the same inputs (ε = 0)."""
-    template, camera, start, ids, pixels, rays, known, known_pts = _fixed_inputs(rows, cols)
+    template, camera, start, ids, _pixels, rays, known, known_pts = _fixed_inputs(rows, cols)
     rust = ShapeTracker(template, camera, max_iters=rust_iters, eps=0.0)
     numpy_tracker = ref.NumpyTracker(template, max_iters=numpy_iters, eps=0.0)
 

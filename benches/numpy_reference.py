@@ -20,6 +20,7 @@ tracking sequence (asserts max |x_rust - x_numpy| <= 1e-9 m)::
 from __future__ import annotations
 
 import argparse
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +56,7 @@ def constraint_groups(template: object) -> list[Group]:
     rest = np.asarray(rest, dtype=np.float64)
     gain = np.asarray(strength, dtype=np.float64) * ALPHA
     groups = []
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in itertools.pairwise(bounds):
         i, j = pairs[a:b, 0], pairs[a:b, 1]
         if len(np.unique(np.concatenate([i, j]))) != 2 * (b - a):
             raise ValueError(f"colour group {a}:{b} is not vertex-disjoint")
@@ -114,9 +115,7 @@ class NumpyTracker:
         """Replaces the stored shape (the warm start of the next frame)."""
         self.shape = np.array(shape, dtype=np.float64, copy=True)
 
-    def track(
-        self, ids: np.ndarray, rays: np.ndarray, known_ids: np.ndarray, known_points: np.ndarray
-    ) -> Outcome:
+    def track(self, ids: np.ndarray, rays: np.ndarray, known_ids: np.ndarray, known_points: np.ndarray) -> Outcome:
         """Algorithm 1, warm-started from the stored shape.
 
         Args:
@@ -174,9 +173,7 @@ class Frame:
     truth: np.ndarray
 
 
-def tracking_frames(
-    *, frames: int = 100, visible: int = 3, seed: int = 0
-) -> tuple[object, object, list[Frame]]:
+def tracking_frames(*, frames: int = 100, visible: int = 3, seed: int = 0) -> tuple[object, object, list[Frame]]:
     """The inputs of ``shapeservo.evaluation.eval_tracking`` (noise-free), frame by frame.
 
     Returns (sequence, camera, frames).

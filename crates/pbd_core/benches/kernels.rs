@@ -9,8 +9,10 @@
 //! * `threshold`: where rayon starts to pay off. `threshold/grid/*` times one
 //!   pass over grids of growing size serial vs every group parallel;
 //!   `threshold/group/*` times a single colour group of K vertex-disjoint
-//!   constraints (scattered indices, as in a real group), which is exactly
-//!   the quantity `PARALLEL_THRESHOLD` is compared with. `parallel` calls
+//!   constraints (random pairs sorted by particle index), which is exactly
+//!   the quantity `PARALLEL_THRESHOLD` is compared with;
+//!   `threshold/group_unsorted/*` is the same group in random order, where
+//!   the two threads' chunks write the same cache lines (false sharing). `parallel` calls
 //!   the pass from the main thread, as `Tracker::track` does today (every
 //!   parallel group is injected into the pool and the caller blocks on a
 //!   latch); `parallel_in_pool` runs the passes on a rayon worker (every
@@ -44,30 +46,24 @@ fn jittered(rest: &[Vec3], amp: f64, rng: &mut StdRng) -> Vec<Vec3> {
         .collect()
 }
 
-/// One colour group of `k` vertex-disjoint constraints over `2k` particles
-/// whose indices are shuffled (a real group touches particles all over the
-/// array), and a violated start shape.
-fn single_group(k: usize, rng: &mut StdRng) -> (Constraints, Vec<Vec3>) {
+/// One colour group of `k` vertex-disjoint constraints over `2k` particles,
+/// paired at random (a real group joins particles all over the array) and
+/// then sorted by their smaller particle index, so that each contiguous chunk
+/// of the group writes its own range of the particle array (without the sort
+/// the chunks of two threads write the same cache lines: see
+/// `threshold/group_unsorted`). Returns the constraints and a violated start shape.
+fn single_group(k: usize, sorted: bool, rng: &mut StdRng) -> (Constraints, Vec<Vec3>) {
     let rest: Vec<Vec3> = (0..2 * k).map(|_| Vec3::new(rng.random(), rng.random(), rng.random())).collect();
     let mut order: Vec<usize> = (0..2 * k).collect();
     order.shuffle(rng);
-    let pairs: Vec<([usize; 2], f64)> = order.chunks_exact(2).map(|p| ([p[0], p[1]], 1.0)).collect();
+    let mut pairs: Vec<([usize; 2], f64)> = order.chunks_exact(2).map(|p| ([p[0], p[1]], 1.0)).collect();
+    if sorted {
+        pairs.sort_by_key(|p| p.0[0].min(p.0[1]));
+    }
     let c = Constraints::from_pairs(&rest, &pairs);
     assert_eq!(c.groups().len(), 1, "disjoint pairs form one colour group");
     let x = jittered(&rest, 0.01, rng);
     (c, x)
-}
-
-/// Times `iters` passes run on a rayon worker thread, so that a parallel
-/// group is a hot-path `join` instead of an injection from outside the pool.
-fn in_pool(iters: u64, c: &Constraints, x: &mut [Vec3], threshold: usize) -> Duration {
-    rayon::scope(|_| {
-        let start = Instant::now();
-        for _ in 0..iters {
-            c.project_with_threshold(black_box(&mut *x), threshold);
-        }
-        start.elapsed()
-    })
 }
 
 fn projection(crit: &mut Criterion) {
@@ -121,7 +117,7 @@ fn threshold(crit: &mut Criterion) {
     }
     // One group of exactly k constraints: the unit of PARALLEL_THRESHOLD.
     for k in [256, 512, 1024, 2048, 4096, 8192, 16384] {
-        let (c, mut x) = single_group(k, &mut rng);
+        let (c, mut x) = single_group(k, true, &mut rng);
         group.throughput(Throughput::Elements(k as u64));
         group.bench_function(BenchmarkId::new("group/serial", k), |b| {
             b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
@@ -130,6 +126,14 @@ fn threshold(crit: &mut Criterion) {
             b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
         });
         group.bench_function(BenchmarkId::new("group/parallel_in_pool", k), |b| {
+            b.iter_custom(|iters| in_pool(iters, &c, &mut x, 0));
+        });
+    }
+    // The same group with its constraints in random order: false sharing.
+    for k in [4096, 16384] {
+        let (c, mut x) = single_group(k, false, &mut rng);
+        group.throughput(Throughput::Elements(k as u64));
+        group.bench_function(BenchmarkId::new("group_unsorted/parallel_in_pool", k), |b| {
             b.iter_custom(|iters| in_pool(iters, &c, &mut x, 0));
         });
     }
