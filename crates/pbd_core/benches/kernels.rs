@@ -66,6 +66,18 @@ fn single_group(k: usize, sorted: bool, rng: &mut StdRng) -> (Constraints, Vec<V
     (c, x)
 }
 
+/// Times `iters` passes run on a rayon worker thread, so that a parallel
+/// group is a hot-path `join` instead of an injection from outside the pool.
+fn in_pool(iters: u64, c: &Constraints, x: &mut [Vec3], threshold: usize) -> Duration {
+    rayon::scope(|_| {
+        let start = Instant::now();
+        for _ in 0..iters {
+            c.project_with_threshold(black_box(&mut *x), threshold);
+        }
+        start.elapsed()
+    })
+}
+
 fn projection(crit: &mut Criterion) {
     let mut rng = StdRng::seed_from_u64(1);
     let mut group = crit.benchmark_group("projection");
