@@ -32,6 +32,16 @@ def test_builtins_are_shipped_and_load() -> None:
     assert (sole.template.model_bending, sole.template.true_bending) == (0.5, 0.8)
     panda = load_scenario("panda-sheet")
     assert panda.template.n == 48 and len(panda.arms) == 1 and len(panda.fixed_patches) == 1
+    for s in (a4, sole, panda):
+        assert s.control.eps_c <= 0.02 and s.init_frames == 10
+
+
+@pytest.mark.parametrize(("name", "min_mm"), [("shoe-sole", 65.0), ("panda-sheet", 75.0)])
+def test_initial_and_desired_shapes_differ(name: str, min_mm: float) -> None:
+    import numpy as np
+
+    st = build_setup(load_scenario(name))
+    assert np.linalg.norm(st.initial_shape - st.desired_shape, axis=1).max() * 1000 >= min_mm
 
 
 def test_a4_initial_and_desired_share_patch_poses_but_differ_in_shape() -> None:
@@ -67,6 +77,7 @@ BAD = [
     (("control", "lam"), "big", r"control.lam = 'big' must be a number"),
     (("noise", "sigma_px"), -1.0, r"noise.sigma_px = -1.0 is out of range"),
     (("noise", "matches"), [5, 1], r"noise.matches = \[5, 1\]"),
+    (("noise", "init_frames"), 0, r"noise.init_frames = 0 is out of range: >= 1"),
     (("arms", 0, "patch"), [24, 25], r"arms\[0\].patch = \[24, 25\]: a patch needs at least 3 particles"),
     (("arms", 0, "patch"), [24, 25, 64], r"arms\[0\].patch: particle id 64 is outside the template"),
     (("arms", 0, "robot"), "ur5", r"arms\[0\].robot = 'ur5' must be one of"),

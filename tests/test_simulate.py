@@ -33,12 +33,15 @@ RESULT_KEYS = {
 
 @pytest.mark.parametrize(
     ("name", "iterations", "bound_mm"),
-    [("a4-sheet", 60, 1.0), ("shoe-sole", 40, 10.0), ("panda-sheet", 40, 2.0)],
+    [("a4-sheet", 80, 1.0), ("shoe-sole", 40, 10.0), ("panda-sheet", 40, 2.0)],
 )
 def test_builtin_short_run_servo_error_falls(name: str, iterations: int, bound_mm: float) -> None:
     r = simulate(name, seed=0, iterations=iterations)
     assert r.stopped is None and not r.tracking_diverged
-    assert r.initial_max_servo_error_mm > 40.0
+    assert r.initial_max_servo_error_mm > 65.0  # real shape-servoing tasks, not a few-mm pose correction
+    assert r.desired_max_inference_error_mm < 10.0  # the desired shape is inferred on the right branch
+    # FSI does the work: the snap radius eps_c is reached only in the last few iterations
+    assert sum(e > 20.0 for e in r.max_servo_error_mm) >= 3
     assert r.final_max_servo_error_mm < 0.1 * r.initial_max_servo_error_mm
     assert r.converged and r.final_max_servo_error_mm <= bound_mm
     assert len(r.max_servo_error_mm) == r.iterations == len(r.max_tracking_error_mm)

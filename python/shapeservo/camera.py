@@ -47,6 +47,22 @@ class Camera:
         K = [[f_px, 0.0, width / 2.0], [0.0, f_px, height / 2.0], [0.0, 0.0, 1.0]]
         return cls(K, size=(width, height))
 
+    def save(self, path: object) -> object:
+        """Writes an OpenCV-compatible camera file (.yaml/.yml/.xml via cv2.FileStorage, or .json).
+
+        Keys: camera_matrix, distortion_coefficients, image_width, image_height.
+        """
+        from shapeservo.calibration import save_camera
+
+        return save_camera(self, path)  # type: ignore[arg-type]
+
+    @classmethod
+    def load(cls, path: object) -> Camera:
+        """Reads a camera file written by :meth:`save` or by OpenCV's calibration tools."""
+        from shapeservo.calibration import load_camera
+
+        return load_camera(path)  # type: ignore[arg-type]
+
     def __repr__(self) -> str:
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         distorted = self.dist is not None

@@ -77,6 +77,83 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0 if result.converged else 1
 
 
+def _make_template(args: argparse.Namespace) -> int:
+    from shapeservo.printable import make_template
+
+    out = make_template(
+        args.out,
+        args.rows,
+        args.cols,
+        args.width,
+        args.height,
+        dictionary=args.dict,
+        marker_size=args.marker_size,
+        dpi=args.dpi,
+        bending=args.beta,
+    )
+    for what, path in out.items():
+        print(f"wrote {what}: {path}")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from shapeservo.calibration import Board, calibrate, save_camera
+
+    board = Board(args.board, args.cols, args.rows, args.square, args.marker or 0.0, args.dict)
+    result = calibrate(args.images, board, names=args.images)
+    for name in result.rejected:
+        print(f"shapeservo: warning: board not found in {name}; view refused", file=sys.stderr)
+    save_camera(result.camera, args.out, rms=result.rms)
+    print(f"used {len(result.used)} of {len(args.images)} views; reprojection RMS {result.rms:.4f} px")
+    print(result.camera)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _track(args: argparse.Namespace) -> int:
+    import logging
+
+    import numpy as np
+
+    from shapeservo.camera import Camera
+    from shapeservo.perception import ArucoMatcher, KltMatcher, open_source, track_frames
+    from shapeservo.printable import load_marker_template
+
+    logging.basicConfig(level=logging.WARNING, format="shapeservo: warning: %(message)s")
+    template, spec = load_marker_template(args.template)
+    camera = Camera.load(args.camera)
+    known_ids = known_points = None
+    if args.patches:
+        try:
+            with np.load(args.patches, allow_pickle=False) as data:
+                known_ids = np.asarray(data["ids"], dtype=np.int64).reshape(-1)
+                known_points = np.asarray(data["points"], dtype=np.float64)
+        except (OSError, ValueError, KeyError) as exc:
+            raise ShapeServoError(f"cannot read patches file {args.patches} (NPZ with ids, points): {exc}") from exc
+    matcher: ArucoMatcher | KltMatcher = ArucoMatcher(spec)
+    if args.matcher == "klt":
+        matcher = KltMatcher(matcher, redetect_every=args.redetect_every)
+    frames = open_source(args.source)
+    run = track_frames(
+        frames,
+        template,
+        camera,
+        matcher,
+        known_ids=known_ids,
+        known_points=known_points,
+        overlay=args.overlay,
+        progress=not args.quiet,
+    )
+    run.save(args.out)
+    bad = int((~run.ok).sum())
+    print(
+        f"{len(run.ok)} frames, {bad} flagged without a tracked shape; particles seen per frame: "
+        f"median {int(np.median(run.n_seen))}, min {int(run.n_seen.min())}"
+    )
+    print(f"wrote {args.out}" + (f" and {args.overlay}" if args.overlay else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="shapeservo", description=__doc__)
     parser.add_argument("--version", action="version", version=f"shapeservo {__version__}")
@@ -110,6 +187,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory (default runs/NAME-seedN)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_simulate)
+
+    p = sub.add_parser("make-template", help="printable ArUco marker sheet (PDF, PNG) and its template file")
+    p.add_argument("--rows", type=int, required=True)
+    p.add_argument("--cols", type=int, required=True)
+    p.add_argument("--width", type=float, required=True, help="span of the particle columns, m")
+    p.add_argument("--height", type=float, required=True, help="span of the particle rows, m")
+    p.add_argument("--dict", default=None, help="ArUco dictionary (default: the smallest 4x4 one that fits)")
+    p.add_argument("--marker-size", type=float, default=None, help="marker side, m (default 0.65 x spacing)")
+    p.add_argument("--dpi", type=float, default=300.0, help="PNG resolution")
+    p.add_argument("--beta", type=float, default=1.0, help="bending strength stored in the template")
+    p.add_argument("--out", required=True, help="NAME: writes NAME.npz, NAME.json, NAME.png, NAME.pdf")
+    p.set_defaults(run=_make_template)
+
+    p = sub.add_parser("calibrate", help="camera calibration from chessboard or ChArUco views")
+    p.add_argument("images", nargs="+")
+    p.add_argument("--board", choices=["chessboard", "charuco"], default="chessboard")
+    p.add_argument("--cols", type=int, default=10, help="squares across")
+    p.add_argument("--rows", type=int, default=7, help="squares down")
+    p.add_argument("--square", type=float, default=0.025, help="square side, m")
+    p.add_argument("--marker", type=float, default=None, help="ChArUco marker side, m")
+    p.add_argument("--dict", default="DICT_4X4_50", help="ChArUco dictionary")
+    p.add_argument("--out", default="camera.yaml", help="camera file (.yaml or .json)")
+    p.set_defaults(run=_calibrate)
+
+    p = sub.add_parser("track", help="track a marker sheet in a video, an image folder or a camera")
+    p.add_argument("source", help="video file, folder of images or camera index")
+    p.add_argument("--template", required=True, help="template NPZ written by make-template (with NAME.json)")
+    p.add_argument("--camera", required=True, help="camera file (.yaml or .json)")
+    p.add_argument("--patches", help="NPZ with ids (k,) and points (k, 3) or (frames, k, 3) of gripped particles")
+    p.add_argument("--matcher", choices=["aruco", "klt"], default="aruco")
+    p.add_argument("--redetect-every", type=int, default=10, help="KLT: detect markers every N frames")
+    p.add_argument("--out", default="shapes.npz")
+    p.add_argument("--overlay", help="write an overlay video (mp4)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_track)
     return parser
 
 

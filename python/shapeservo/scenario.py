@@ -148,6 +148,7 @@ class Scenario:
     world_from_camera: FloatArray
     sigma_px: float
     matches: tuple[int, int]
+    init_frames: int
     arms: tuple[ArmSpec, ...]
     fixed_patches: tuple[FixedPatchSpec, ...]
     initial: ConfigSpec
@@ -432,6 +433,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         or not 0 <= mv[0] <= mv[1]
     ):
         raise ShapeServoError(f"noise.matches = {mv!r} must be [min, max] integers with 0 <= min <= max")
+    init_frames = nt.int("init_frames", 1, lo=1)
     nt.done()
 
     arms_raw = top.raw("arms")
@@ -513,6 +515,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         world_from_camera=world_from_camera,
         sigma_px=sigma,
         matches=(mv[0], mv[1]),
+        init_frames=init_frames,
         arms=tuple(arms),
         fixed_patches=tuple(fixed),
         initial=configs["initial"],

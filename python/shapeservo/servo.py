@@ -28,7 +28,7 @@ from shapeservo.scenario import ConfigSpec, Scenario, load_scenario
 from shapeservo.synthetic import cylinder_bend
 from shapeservo.template import Template
 from shapeservo.tracker import ShapeTracker
-from shapeservo.world import World, rigid_fit
+from shapeservo.world import Observation, World, rigid_fit
 
 __all__ = ["ServoResult", "ServoSetup", "build_setup", "simulate", "write_outputs"]
 
@@ -213,6 +213,24 @@ def build_setup(s: Scenario) -> ServoSetup:
     )
 
 
+def _static_view(world: World, rng: np.random.Generator, s: Scenario, shape: FloatArray | None) -> Observation:
+    """All visible particles of a static configuration, pixels averaged over ``noise.init_frames`` noisy frames.
+
+    The object does not move while the desired and the first image are taken, so averaging
+    ``init_frames`` independent frames lowers the pixel noise to sigma / sqrt(init_frames); only particles
+    seen in every frame are kept.
+    """
+    n_all = world.template.n
+    frames = [world.observe(rng, count=n_all, sigma_px=s.sigma_px, shape=shape) for _ in range(s.init_frames)]
+    common = frames[0].ids
+    for f in frames[1:]:
+        common = np.intersect1d(common, f.ids)
+    px = (
+        np.mean([f.pixels[np.searchsorted(f.ids, common)] for f in frames], axis=0) if common.size else np.empty((0, 2))
+    )
+    return Observation(np.ascontiguousarray(px, dtype=np.float64), common.astype(np.int64))
+
+
 def _max_dist_mm(a: FloatArray, b: FloatArray) -> float:
     return float(np.linalg.norm(a - b, axis=1).max() * 1000.0)
 
@@ -271,12 +289,12 @@ def simulate(
     n_all = st.true_template.n
 
     # The desired shape: from-scratch SfT on the camera's view of the (reachable) desired configuration.
-    des_obs = world.observe(rng, count=n_all, sigma_px=s.sigma_px, shape=st.desired_shape)
+    des_obs = _static_view(world, rng, s, st.desired_shape)
     desired = tracker.initialize(
         des_obs.pixels, des_obs.ids, known_ids=pinned, known_points=st.known_points(st.q_desired)
     )
     # The first tracked shape: from-scratch SfT on the initial view.
-    init_obs = world.observe(rng, count=n_all, sigma_px=s.sigma_px)
+    init_obs = _static_view(world, rng, s, None)
     qs = [q.copy() for q in st.q_initial]
     tracker.initialize(init_obs.pixels, init_obs.ids, known_ids=pinned, known_points=st.known_points(qs))
 

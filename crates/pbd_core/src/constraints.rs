@@ -3,31 +3,37 @@
 //!
 //! Constraints are stored sorted by colour, so each group is one contiguous
 //! range: a group can be projected in parallel because no two of its
-//! constraints touch the same particle.
+//! constraints touch the same particle. Each group holds constraints of one
+//! strength only (A and B are coloured apart), so the kernel loads the gain
+//! once per group, and a group is sorted by particle index, so that the
+//! chunks of two threads write apart in memory (no false sharing).
 
 use std::ops::Range;
 
-use rayon::prelude::*;
-
+use crate::parallel::{self, SharedParticles, SpinBarrier};
 use crate::template::{Template, Vec3};
+
+/// Constraints of one group projected together by the kernel (even).
+const BATCH: usize = 4;
 
 /// α of eq. (2): equal masses.
 pub const ALPHA: f64 = 0.5;
 
-/// Groups with at least this many constraints are split across rayon
-/// threads; smaller ones run serially. Measured with
-/// `cargo bench --bench kernels -- threshold` on a 2-core machine: below
-/// about 4,000 constraints a parallel split costs more than it saves.
-pub const PARALLEL_THRESHOLD: usize = 4096;
+/// Constraint sets whose mean colour group has at least this many
+/// constraints are projected on every rayon thread (one chunk of each group
+/// per thread, a spin barrier between groups); smaller ones run serially, so
+/// a 64-particle sheet (about 25 constraints a group) never pays thread costs.
+/// Measured with `cargo bench -p pbd_core --bench tracker -- big` and
+/// `--bench kernels -- threshold` on a 2-core machine (benches/README.md).
+pub const PARALLEL_THRESHOLD: usize = 1024;
 
 /// All distance constraints of a template, coloured.
 #[derive(Debug, Clone)]
 pub struct Constraints {
-    first: Vec<u32>,
-    second: Vec<u32>,
+    pairs: Vec<[u32; 2]>,
     rest_m: Vec<f64>,
-    gain: Vec<f64>,
     groups: Vec<Range<usize>>,
+    group_gain: Vec<f64>,
     n_particles: usize,
 }
 
@@ -42,41 +48,50 @@ impl Constraints {
 
     /// Constraints between the given pairs, with rest lengths from `rest` and
     /// strengths `s`. Pairs must be valid particle indices with `i != j`.
+    /// Pairs of each distinct strength are coloured separately (in order of
+    /// first appearance), then every group is sorted by its smaller index.
     pub fn from_pairs(rest: &[Vec3], pairs: &[([usize; 2], f64)]) -> Self {
-        let colours = greedy_colouring(rest.len(), pairs.iter().map(|p| p.0));
-        let n_colours = colours.iter().max().map_or(0, |c| c + 1);
-        let mut order: Vec<usize> = (0..pairs.len()).collect();
-        order.sort_by_key(|&k| colours[k]);
-        let mut sizes = vec![0usize; n_colours];
-        for &c in &colours {
-            sizes[c] += 1;
+        let mut strengths: Vec<u64> = Vec::new();
+        for p in pairs {
+            if !strengths.contains(&p.1.to_bits()) {
+                strengths.push(p.1.to_bits());
+            }
         }
-        let groups = sizes
-            .iter()
-            .scan(0, |start, &size| {
-                *start += size;
-                Some(*start - size..*start)
-            })
-            .collect();
-        let sorted: Vec<([usize; 2], f64)> = order.iter().map(|&k| pairs[k]).collect();
+        let mut groups = Vec::new();
+        let mut group_gain = Vec::new();
+        let mut sorted: Vec<[usize; 2]> = Vec::with_capacity(pairs.len());
+        for strength in strengths.into_iter().map(f64::from_bits) {
+            let class: Vec<[usize; 2]> = pairs
+                .iter()
+                .filter(|p| p.1.to_bits() == strength.to_bits())
+                .map(|p| [p.0[0].min(p.0[1]), p.0[0].max(p.0[1])])
+                .collect();
+            let colours = greedy_colouring(rest.len(), class.iter().copied());
+            let mut order: Vec<usize> = (0..class.len()).collect();
+            order.sort_by_key(|&k| (colours[k], class[k]));
+            for chunk in order.chunk_by(|&a, &b| colours[a] == colours[b]) {
+                groups.push(sorted.len()..sorted.len() + chunk.len());
+                group_gain.push(strength * ALPHA);
+                sorted.extend(chunk.iter().map(|&k| class[k]));
+            }
+        }
         Self {
-            first: sorted.iter().map(|p| p.0[0] as u32).collect(),
-            second: sorted.iter().map(|p| p.0[1] as u32).collect(),
-            rest_m: sorted.iter().map(|p| (rest[p.0[0]] - rest[p.0[1]]).norm()).collect(),
-            gain: sorted.iter().map(|p| p.1 * ALPHA).collect(),
+            pairs: sorted.iter().map(|p| [p[0] as u32, p[1] as u32]).collect(),
+            rest_m: sorted.iter().map(|p| (rest[p[0]] - rest[p[1]]).norm()).collect(),
             groups,
+            group_gain,
             n_particles: rest.len(),
         }
     }
 
     /// Number of constraints.
     pub fn len(&self) -> usize {
-        self.first.len()
+        self.pairs.len()
     }
 
     /// True when there are no constraints.
     pub fn is_empty(&self) -> bool {
-        self.first.is_empty()
+        self.pairs.is_empty()
     }
 
     /// Number of particles the constraints refer to.
@@ -89,9 +104,9 @@ impl Constraints {
         &self.groups
     }
 
-    /// The particle pair of constraint `k`.
+    /// The particle pair of constraint `k` (smaller index first).
     pub fn pair(&self, k: usize) -> [usize; 2] {
-        [self.first[k] as usize, self.second[k] as usize]
+        self.pairs[k].map(|v| v as usize)
     }
 
     /// Rest length of constraint `k` in metres.
@@ -101,59 +116,78 @@ impl Constraints {
 
     /// Strength s of constraint `k` (1 for A, β for B).
     pub fn strength(&self, k: usize) -> f64 {
-        self.gain[k] / ALPHA
+        let g = self.groups.partition_point(|g| g.end <= k);
+        self.group_gain[g] / ALPHA
     }
 
-    /// One pass of eq. (2) over every constraint, group by group; groups of
-    /// at least [`PARALLEL_THRESHOLD`] constraints are split across threads.
+    /// Whether passes over these constraints are worth splitting across threads.
+    pub fn is_parallel(&self) -> bool {
+        self.is_parallel_with(PARALLEL_THRESHOLD)
+    }
+
+    /// [`Self::is_parallel`] with an explicit threshold on the mean group size.
+    pub fn is_parallel_with(&self, threshold: usize) -> bool {
+        !self.groups.is_empty() && self.len() / self.groups.len() >= threshold && rayon::current_num_threads() > 1
+    }
+
+    /// One pass of eq. (2) over every constraint, group by group; on every
+    /// rayon thread when [`Self::is_parallel`], else serially.
     pub fn project(&self, x: &mut [Vec3]) {
         self.project_with_threshold(x, PARALLEL_THRESHOLD);
     }
 
-    /// [`Self::project`] with an explicit parallel threshold (`usize::MAX`: serial).
+    /// [`Self::project`] with an explicit threshold on the mean group size
+    /// (`usize::MAX`: serial). Serial and parallel passes give the same result
+    /// bit for bit, since a group's constraints touch disjoint particles.
     pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
-        let ptr = SharedParticles(x.as_mut_ptr());
-        for group in &self.groups {
-            if group.len() < threshold {
+        let ptr = SharedParticles::new(x);
+        if self.is_parallel_with(threshold) {
+            // SAFETY: every thread projects its own chunk of one group at a
+            // time (vertex-disjoint), with a barrier between groups.
+            parallel::broadcast(|thread, barrier| unsafe { self.project_chunks(ptr, thread, barrier) });
+        } else {
+            for g in 0..self.groups.len() {
                 // SAFETY: indices < n_particles (checked at construction) and x has that length.
-                unsafe { self.project_range(ptr, group.clone()) };
-            } else {
-                let chunk = group.len().div_ceil(rayon::current_num_threads());
-                group.clone().into_par_iter().step_by(chunk).for_each(|start| {
-                    let end = (start + chunk).min(group.end);
-                    // SAFETY: constraints of one group are vertex-disjoint, so
-                    // the chunks write disjoint particles.
-                    unsafe { self.project_range(ptr, start..end) };
-                });
+                unsafe { self.project_range(ptr, g, self.groups[g].clone()) };
             }
         }
     }
 
-    /// Eq. (2) on the constraints in `range`.
+    /// One pass in which thread `thread` of `barrier.threads()` projects its
+    /// chunk of every group, waiting at the barrier after each group.
+    ///
+    /// # Safety
+    /// `x` points to `n_particles` particles; every thread of the barrier
+    /// calls this with the same `x` and its own index, and nothing else
+    /// touches the particles meanwhile.
+    pub(crate) unsafe fn project_chunks(&self, x: SharedParticles, thread: usize, barrier: &SpinBarrier) {
+        for (g, group) in self.groups.iter().enumerate() {
+            let chunk = parallel::chunk(group.clone(), thread, barrier.threads());
+            // SAFETY: chunks of one group are disjoint and vertex-disjoint.
+            unsafe { self.project_range(x, g, chunk) };
+            barrier.wait();
+        }
+    }
+
+    /// Eq. (2) on the constraints in `range`, which lie in group `g`.
     ///
     /// # Safety
     /// `x` must point to `n_particles` particles, and no other thread may
     /// access the particles of these constraints meanwhile.
     #[inline]
-    unsafe fn project_range(&self, x: SharedParticles, range: Range<usize>) {
-        let x = x.0;
-        let (first, second) = (&self.first[range.clone()], &self.second[range.clone()]);
-        let (rest, gain) = (&self.rest_m[range.clone()], &self.gain[range]);
-        for k in 0..first.len() {
-            // SAFETY: guaranteed by the caller; indices were validated at construction.
-            unsafe {
-                let pi = x.add(*first.get_unchecked(k) as usize);
-                let pj = x.add(*second.get_unchecked(k) as usize);
-                let d = *pi - *pj;
-                let len = d.norm();
-                if len > f64::MIN_POSITIVE {
-                    // eq. (2): Δx_i = -s α (|d| - l) d/|d|, Δx_j = -Δx_i
-                    let step = d * (*gain.get_unchecked(k) * (len - *rest.get_unchecked(k)) / len);
-                    *pi -= step;
-                    *pj += step;
-                }
-            }
+    unsafe fn project_range(&self, x: SharedParticles, g: usize, range: Range<usize>) {
+        let gain = self.group_gain[g];
+        let (pairs, rest) = (&self.pairs[range.clone()], &self.rest_m[range]);
+        let (pairs_n, tail) = pairs.as_chunks::<BATCH>();
+        let (rest_n, rest_tail) = rest.as_chunks::<BATCH>();
+        for (p, l) in pairs_n.iter().zip(rest_n) {
+            // SAFETY: guaranteed by the caller; the particles of a batch of one group are distinct.
+            unsafe { project_batch(x, p, l, gain) };
+        }
+        for (&[i, j], &l) in tail.iter().zip(rest_tail) {
+            // SAFETY: guaranteed by the caller; indices were validated at construction, i != j.
+            unsafe { project_pair(x.get(i as usize), x.get(j as usize), l, gain) };
         }
     }
 
@@ -172,13 +206,93 @@ impl Constraints {
     }
 }
 
-/// Raw pointer to the particle array shared by the threads of one group.
-#[derive(Clone, Copy)]
-struct SharedParticles(*mut Vec3);
-// SAFETY: only used to write vertex-disjoint particles from different threads.
-unsafe impl Send for SharedParticles {}
-// SAFETY: as above.
-unsafe impl Sync for SharedParticles {}
+/// Eq. (2) on one pair: Δx_i = -s α (|d| - l) d/|d|, Δx_j = -Δx_i, with
+/// d = x_i - x_j and `gain` = s α. Same operations, in the same order, as the
+/// scalar form (|d|² = (d_x² + d_y²) + d_z²), so results are identical; on
+/// x86-64 (x, y) travel as one SSE2 register, which halves the loads and
+/// stores that bound this kernel.
+#[inline(always)]
+fn project_pair(pi: &mut Vec3, pj: &mut Vec3, rest: f64, gain: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            _mm_add_sd, _mm_cvtsd_f64, _mm_load_sd, _mm_loadu_pd, _mm_mul_pd, _mm_mul_sd, _mm_set1_pd, _mm_store_sd,
+            _mm_storeu_pd, _mm_sub_pd, _mm_sub_sd, _mm_unpackhi_pd,
+        };
+        let (a, b) = (pi.as_mut_ptr(), pj.as_mut_ptr());
+        // SAFETY: SSE2 is part of every x86-64 target; a and b point to 3 f64 each.
+        unsafe {
+            let (axy, bxy) = (_mm_loadu_pd(a), _mm_loadu_pd(b));
+            let (az, bz) = (_mm_load_sd(a.add(2)), _mm_load_sd(b.add(2)));
+            let (dxy, dz) = (_mm_sub_pd(axy, bxy), _mm_sub_sd(az, bz));
+            let sq = _mm_mul_pd(dxy, dxy);
+            let len = _mm_cvtsd_f64(_mm_add_sd(_mm_add_sd(sq, _mm_unpackhi_pd(sq, sq)), _mm_mul_sd(dz, dz))).sqrt();
+            if len > f64::MIN_POSITIVE {
+                let f = _mm_set1_pd(gain * (len - rest) / len);
+                let (sxy, sz) = (_mm_mul_pd(dxy, f), _mm_mul_sd(dz, f));
+                _mm_storeu_pd(a, _mm_sub_pd(axy, sxy));
+                _mm_store_sd(a.add(2), _mm_sub_sd(az, sz));
+                _mm_storeu_pd(b, std::arch::x86_64::_mm_add_pd(bxy, sxy));
+                _mm_store_sd(b.add(2), _mm_add_sd(bz, sz));
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let d = *pi - *pj;
+        let len = d.norm();
+        if len > f64::MIN_POSITIVE {
+            let step = d * (gain * (len - rest) / len);
+            *pi -= step;
+            *pj += step;
+        }
+    }
+}
+
+/// Eq. (2) on N (even) constraints of one group at once: their square roots
+/// and divisions are issued together so that their latencies overlap (the
+/// one-pair kernel waits for each in turn). Results are identical to N calls
+/// of [`project_pair`].
+///
+/// # Safety
+/// The 2N particles are distinct, in bounds, and touched by no other thread.
+#[inline(always)]
+unsafe fn project_batch<const N: usize>(x: SharedParticles, pairs: &[[u32; 2]; N], rest: &[f64; N], gain: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            _mm_div_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set_pd, _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd,
+        };
+        // SAFETY: guaranteed by the caller; SSE2 is part of every x86-64 target.
+        unsafe {
+            let p: [(&mut Vec3, &mut Vec3); N] = pairs.map(|[i, j]| (x.get(i as usize), x.get(j as usize)));
+            let d: [Vec3; N] = std::array::from_fn(|k| *p[k].0 - *p[k].1);
+            let sq: [f64; N] = std::array::from_fn(|k| (d[k].x * d[k].x + d[k].y * d[k].y) + d[k].z * d[k].z);
+            let mut len = [0.0; N];
+            for h in (0..N).step_by(2) {
+                _mm_storeu_pd(len.as_mut_ptr().add(h), _mm_sqrt_pd(_mm_set_pd(sq[h + 1], sq[h])));
+            }
+            let mut f = [0.0; N];
+            for h in (0..N).step_by(2) {
+                let l = _mm_loadu_pd(len.as_ptr().add(h));
+                let num = _mm_mul_pd(_mm_set_pd(gain, gain), _mm_sub_pd(l, _mm_loadu_pd(rest.as_ptr().add(h))));
+                _mm_storeu_pd(f.as_mut_ptr().add(h), _mm_div_pd(num, l));
+            }
+            for (k, (pi, pj)) in p.into_iter().enumerate() {
+                if len[k] > f64::MIN_POSITIVE {
+                    let step = d[k] * f[k];
+                    *pi -= step;
+                    *pj += step;
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for (&[i, j], &l) in pairs.iter().zip(rest) {
+        // SAFETY: guaranteed by the caller.
+        unsafe { project_pair(x.get(i as usize), x.get(j as usize), l, gain) };
+    }
+}
 
 /// Deterministic greedy colouring: each constraint, in order, takes the
 /// smallest colour that neither of its particles already has.

@@ -42,6 +42,7 @@ pub mod constraints;
 pub mod control;
 pub mod error;
 pub mod init;
+mod parallel;
 pub mod procrustes;
 pub mod se3;
 pub mod template;

@@ -1,11 +1,14 @@
 //! Shape tracking, Algorithm 1 (improved Particle-SfT), and the from-scratch
 //! inference of the first frame.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use nalgebra::Vector3;
 
 use crate::constraints::Constraints;
 use crate::error::{check_finite, check_ids, Error, Result};
 use crate::init::max_depth_start;
+use crate::parallel::{self, SharedParticles};
 use crate::template::{Template, Vec3};
 
 /// Parameters of Algorithm 1.
@@ -308,7 +311,8 @@ impl Tracker {
 }
 
 impl Workspace {
-    /// The iteration loop of Algorithm 1. Allocation-free.
+    /// The iteration loop of Algorithm 1, serial or on every rayon thread
+    /// (see [`Constraints::is_parallel`]). Allocation-free inside the loop.
     fn iterate(
         &mut self,
         constraints: &Constraints,
@@ -316,10 +320,27 @@ impl Workspace {
         known: &KnownPoints,
         params: &TrackerParams,
     ) -> TrackOutcome {
+        let (iterations, residual_m) = if constraints.is_parallel() {
+            self.iterate_parallel(constraints, obs, known, params)
+        } else {
+            self.iterate_serial(constraints, obs, known, params)
+        };
+        let converged = residual_m <= params.eps_m;
+        let flipped = known.is_empty() && self.flip_if_behind();
+        TrackOutcome { iterations, residual_m, converged, flipped }
+    }
+
+    fn iterate_serial(
+        &mut self,
+        constraints: &Constraints,
+        obs: &Observations,
+        known: &KnownPoints,
+        params: &TrackerParams,
+    ) -> (usize, f64) {
         let keep = 1.0 - params.damping;
         self.velocity.fill(Vector3::zeros()); // Alg. 1 l.1
-        let mut outcome = TrackOutcome { iterations: 0, residual_m: f64::INFINITY, converged: false, flipped: false };
-        while outcome.iterations < params.max_iters {
+        let (mut iterations, mut residual) = (0, f64::INFINITY);
+        while iterations < params.max_iters {
             for ((p, x), v) in self.predicted.iter_mut().zip(&self.shape).zip(&self.velocity) {
                 *p = x + v * keep; // l.3
             }
@@ -327,7 +348,7 @@ impl Workspace {
                 self.predicted[i] = l * l.dot(&self.predicted[i]); // l.4, eq. (3)
             }
             for _ in 0..params.solver_iters {
-                constraints.project(&mut self.predicted); // l.6, eq. (2)
+                constraints.project_with_threshold(&mut self.predicted, usize::MAX); // l.6, eq. (2)
                 known.pin(&mut self.predicted); // l.7
             }
             let mut sum_sq = 0.0;
@@ -336,15 +357,77 @@ impl Workspace {
                 sum_sq += v.norm_squared();
                 *x = *p; // l.10
             }
-            outcome.iterations += 1;
-            outcome.residual_m = (sum_sq / self.shape.len() as f64).sqrt();
-            if outcome.residual_m <= params.eps_m {
-                outcome.converged = true;
-                break;
+            iterations += 1;
+            residual = (sum_sq / self.shape.len() as f64).sqrt();
+            if residual <= params.eps_m {
+                break; // l.12
             }
         }
-        outcome.flipped = known.is_empty() && self.flip_if_behind();
-        outcome
+        (iterations, residual)
+    }
+
+    /// [`Self::iterate_serial`] on every rayon thread: each thread owns a
+    /// contiguous range of particles for the per-particle lines and a chunk
+    /// of every colour group; spin barriers separate the steps. Same shape
+    /// bit for bit; only the summation order of RMS(v) differs.
+    fn iterate_parallel(
+        &mut self,
+        constraints: &Constraints,
+        obs: &Observations,
+        known: &KnownPoints,
+        params: &TrackerParams,
+    ) -> (usize, f64) {
+        let n = self.shape.len();
+        let keep = 1.0 - params.damping;
+        let (xs, ps, vs) = (
+            SharedParticles::new(&mut self.shape),
+            SharedParticles::new(&mut self.predicted),
+            SharedParticles::new(&mut self.velocity),
+        );
+        // Two sets of per-thread partial sums of |v|², alternating between
+        // iterations, so that no barrier is needed after reading them.
+        let threads = rayon::current_num_threads();
+        let partial: Vec<AtomicU64> = (0..2 * threads).map(|_| AtomicU64::new(0)).collect();
+        // SAFETY (every access below): between two barriers a thread writes only
+        // particles of its own range `own` or of its own chunk of one group.
+        parallel::broadcast(|t, barrier| unsafe {
+            let own = parallel::chunk(0..n, t, barrier.threads());
+            own.clone().for_each(|i| *vs.get(i) = Vector3::zeros()); // l.1
+            let (mut iterations, mut residual) = (0, f64::INFINITY);
+            while iterations < params.max_iters {
+                for i in own.clone() {
+                    *ps.get(i) = *xs.get(i) + *vs.get(i) * keep; // l.3
+                }
+                for (&i, l) in obs.ids.iter().zip(&obs.rays).filter(|(i, _)| own.contains(i)) {
+                    *ps.get(i) = l * l.dot(ps.get(i)); // l.4
+                }
+                barrier.wait();
+                for _ in 0..params.solver_iters {
+                    constraints.project_chunks(ps, t, barrier); // l.6
+                    for (&i, p) in known.ids.iter().zip(&known.points).filter(|(i, _)| own.contains(i)) {
+                        *ps.get(i) = *p; // l.7
+                    }
+                    barrier.wait();
+                }
+                let mut sum_sq = 0.0;
+                for i in own.clone() {
+                    let v = *ps.get(i) - *xs.get(i);
+                    *vs.get(i) = v; // l.9
+                    sum_sq += v.norm_squared();
+                    *xs.get(i) = *ps.get(i); // l.10
+                }
+                let sums = &partial[(iterations % 2) * threads..][..threads];
+                sums[t].store(sum_sq.to_bits(), Ordering::Relaxed);
+                barrier.wait();
+                let total: f64 = sums.iter().map(|s| f64::from_bits(s.load(Ordering::Relaxed))).sum();
+                iterations += 1;
+                residual = (total / n as f64).sqrt();
+                if residual <= params.eps_m {
+                    break; // l.12, the same decision on every thread
+                }
+            }
+            (iterations, residual)
+        })
     }
 
     /// Alg. 1 l.13-14: a shape whose centroid is behind the camera is mirrored.

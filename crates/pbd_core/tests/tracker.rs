@@ -79,3 +79,27 @@ fn bad_parameters_are_refused() {
         assert!(Tracker::new(&t, p).is_err(), "damping {damping} eps {eps}");
     }
 }
+
+#[test]
+fn threaded_and_serial_tracking_agree() {
+    let t = pbd_core::Template::grid(60, 60, 0.6, 0.6, 1.0).unwrap();
+    assert!(pbd_core::Constraints::from_template(&t).is_parallel_with(1), "big enough to thread");
+    let truth = bend(t.rest(), 3.0, 0.8);
+    let ids = random_ids(t.len(), 5, &mut rng(2));
+    let obs = observe(&truth, &ids, 0.0, &mut rng(3));
+    let pins: Vec<usize> = vec![0, 1, 60, 61];
+    let known = KnownPoints::new(pins.clone(), pins.iter().map(|&i| truth[i]).collect(), t.len()).unwrap();
+    let params = TrackerParams { max_iters: 50, eps_m: 0.0, ..TrackerParams::default() };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut tracker = Tracker::new(&t, params).unwrap();
+            tracker.reset(&bend(t.rest(), 0.0, 0.8)).unwrap();
+            let out = tracker.track(&obs, &known).unwrap();
+            (out.iterations, tracker.shape().to_vec())
+        })
+    };
+    let (serial, threaded) = (run(1), run(2));
+    assert_eq!(serial.0, threaded.0);
+    assert_eq!(serial.1, threaded.1, "the threaded loop must give the serial shape bit for bit");
+}

@@ -1,0 +1,241 @@
+"""Camera files (OpenCV YAML / JSON) and camera calibration from chessboard or ChArUco views.
+
+Camera file keys (the OpenCV calibration sample's): ``camera_matrix`` (3x3),
+``distortion_coefficients`` (4, 5, 8, 12 or 14), ``image_width``, ``image_height``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shapeservo.camera import Camera
+from shapeservo.errors import ShapeServoError
+
+_YAML = (".yaml", ".yml", ".xml")
+
+
+def save_camera(camera: Camera, path: str | PathLike[str], *, rms: float | None = None) -> Path:
+    """Writes the camera as OpenCV FileStorage YAML (.yaml/.yml/.xml) or JSON (.json)."""
+    path = Path(path)
+    dist = np.zeros(5) if camera.dist is None else np.asarray(camera.dist, np.float64)
+    w, h = camera.size if camera.size is not None else (0, 0)
+    if path.suffix.lower() in _YAML:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        if not fs.isOpened():
+            raise ShapeServoError(f"cannot write camera file {path}")
+        fs.write("image_width", int(w))
+        fs.write("image_height", int(h))
+        fs.write("camera_matrix", np.asarray(camera.K, np.float64))
+        fs.write("distortion_coefficients", dist.reshape(1, -1))
+        if rms is not None:
+            fs.write("avg_reprojection_error", float(rms))
+        fs.release()
+    elif path.suffix.lower() == ".json":
+        data: dict[str, object] = {
+            "image_width": int(w),
+            "image_height": int(h),
+            "camera_matrix": np.asarray(camera.K).tolist(),
+            "distortion_coefficients": dist.tolist(),
+        }
+        if rms is not None:
+            data["avg_reprojection_error"] = float(rms)
+        path.write_text(json.dumps(data, indent=2))
+    else:
+        raise ShapeServoError(f"camera file {path}: use .yaml, .yml, .xml or .json")
+    return path
+
+
+def load_camera(path: str | PathLike[str]) -> Camera:
+    """Reads a camera file written by :func:`save_camera` or by OpenCV's calibration tools."""
+    path = Path(path)
+    if not path.is_file():
+        raise ShapeServoError(f"camera file {path} does not exist")
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ShapeServoError(f"cannot read camera file {path}: {exc}") from exc
+        if not isinstance(data, dict):
+            raise ShapeServoError(f"camera file {path} must hold a JSON object")
+        values = {k: data.get(k) for k in ("camera_matrix", "distortion_coefficients", "image_width", "image_height")}
+    else:
+        try:
+            fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        except cv2.error as exc:
+            raise ShapeServoError(f"cannot parse camera file {path}: {exc}") from exc
+        if not fs.isOpened():
+            raise ShapeServoError(f"cannot read camera file {path}")
+        values = {}
+        for key in ("camera_matrix", "distortion_coefficients"):
+            node = fs.getNode(key)
+            values[key] = None if node.empty() else (node.mat() if node.isMap() else _seq(node))
+        for key in ("image_width", "image_height"):
+            node = fs.getNode(key)
+            values[key] = None if node.empty() or (not node.isReal() and not node.isInt()) else node.real()
+        fs.release()
+    missing = [k for k in ("camera_matrix", "image_width", "image_height") if values.get(k) is None]
+    if missing:
+        raise ShapeServoError(f"camera file {path} lacks the key(s) {', '.join(missing)}")
+    try:
+        K = np.asarray(values["camera_matrix"], dtype=np.float64)
+        if K.size == 9:
+            K = K.reshape(3, 3)
+        dist = values.get("distortion_coefficients")
+        dist = None if dist is None else np.asarray(dist, dtype=np.float64).reshape(-1)
+        w, h = float(values["image_width"]), float(values["image_height"])  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ShapeServoError(f"camera file {path} has a malformed key: {exc}") from exc
+    if w != int(w) or h != int(h):
+        raise ShapeServoError(f"camera file {path}: image size must be integers, got {w} x {h}")
+    try:
+        return Camera(K, dist, (int(w), int(h)))
+    except ShapeServoError as exc:
+        raise ShapeServoError(f"camera file {path}: {exc}") from exc
+
+
+def _seq(node: cv2.FileNode) -> list[float] | None:
+    if not node.isSeq():
+        return None
+    return [node.at(i).real() for i in range(node.size())]
+
+
+# ------------------------------------------------------------------ calibration
+
+
+@dataclass(frozen=True)
+class Board:
+    """A calibration board: ``cols`` x ``rows`` squares of ``square`` metres.
+
+    kind "chessboard": the inner corners ((cols-1) x (rows-1)) are detected;
+    kind "charuco": ArUco markers of ``marker`` metres from ``dictionary`` in the white squares.
+    """
+
+    kind: str
+    cols: int
+    rows: int
+    square: float
+    marker: float = 0.0
+    dictionary: str = "DICT_4X4_50"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("chessboard", "charuco"):
+            raise ShapeServoError(f"board must be chessboard or charuco, got {self.kind!r}")
+        if self.cols < 3 or self.rows < 3 or not self.square > 0:
+            raise ShapeServoError("a board needs at least 3 x 3 squares of positive size")
+        if self.kind == "charuco" and not 0 < self.marker < self.square:
+            raise ShapeServoError("a ChArUco board needs 0 < marker size < square size")
+
+    def charuco(self) -> cv2.aruco.CharucoBoard:
+        from shapeservo.printable import aruco_dictionary
+
+        return cv2.aruco.CharucoBoard(
+            (self.cols, self.rows), self.square, self.marker, aruco_dictionary(self.dictionary)
+        )
+
+    def image(self, ppm: float) -> np.ndarray:
+        """The board as printed, ``ppm`` pixels per metre, with a white margin of one square."""
+        sq = round(self.square * ppm)
+        if self.kind == "charuco":
+            board = self.charuco().generateImage((self.cols * sq, self.rows * sq), marginSize=0, borderBits=1)
+        else:
+            r, c = np.indices((self.rows * sq, self.cols * sq)) // sq
+            board = np.where((r + c) % 2 == 0, 0, 255).astype(np.uint8)
+        return cv2.copyMakeBorder(board, sq, sq, sq, sq, cv2.BORDER_CONSTANT, value=255)
+
+    def detect(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(object points (k, 3), image points (k, 2)) of one view, or None when the board is not found."""
+        if self.kind == "chessboard":
+            pattern = (self.cols - 1, self.rows - 1)
+            found, corners = cv2.findChessboardCorners(
+                gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+            )
+            if not found:
+                return None
+            corners = cv2.cornerSubPix(
+                gray, corners, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
+            )
+            obj = np.zeros((pattern[0] * pattern[1], 3))
+            obj[:, :2] = np.mgrid[0 : pattern[0], 0 : pattern[1]].T.reshape(-1, 2) * self.square
+            return obj, corners.reshape(-1, 2).astype(np.float64)
+        board = self.charuco()
+        det = cv2.aruco.CharucoDetector(board)
+        ch_corners, ch_ids, _, _ = det.detectBoard(gray)
+        if ch_ids is None or len(ch_ids) < 6:
+            return None
+        obj, img = board.matchImagePoints(ch_corners, ch_ids)
+        return np.asarray(obj, np.float64).reshape(-1, 3), np.asarray(img, np.float64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    camera: Camera
+    rms: float
+    used: tuple[str, ...]
+    rejected: tuple[str, ...]
+
+
+def calibrate(images: Sequence[object], board: Board, *, names: Sequence[str] | None = None) -> Calibration:
+    """Calibrates from views of the board (arrays or image paths); views without the board are refused."""
+    from shapeservo.perception import as_gray
+
+    names = (
+        list(names)
+        if names is not None
+        else [str(item) if isinstance(item, (str, Path)) else f"view {k}" for k, item in enumerate(images)]
+    )
+    obj_pts, img_pts, used, rejected = [], [], [], []
+    size: tuple[int, int] | None = None
+    for name, item in zip(names, images, strict=True):
+        if isinstance(item, (str, Path)):
+            img = cv2.imread(str(item), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise ShapeServoError(f"cannot read image {item}")
+        else:
+            img = item
+        gray = as_gray(img)
+        if size is None:
+            size = (gray.shape[1], gray.shape[0])
+        elif size != (gray.shape[1], gray.shape[0]):
+            raise ShapeServoError(f"image {name} is {gray.shape[1]} x {gray.shape[0]}, the first was {size}")
+        found = board.detect(gray)
+        if found is None:
+            rejected.append(name)
+            continue
+        obj_pts.append(found[0].astype(np.float32))
+        img_pts.append(found[1].astype(np.float32).reshape(-1, 1, 2))
+        used.append(name)
+    if len(used) < 3:
+        raise ShapeServoError(
+            f"the board was found in {len(used)} of {len(names)} images; calibration needs at least 3 views"
+        )
+    assert size is not None
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
+    return Calibration(Camera(K, dist.reshape(-1), size), float(rms), tuple(used), tuple(rejected))
+
+
+def render_board_view(
+    board: Board, K: np.ndarray, size: tuple[int, int], rvec: object, tvec: object, *, ppm: float = 4000.0
+) -> np.ndarray:
+    """A pinhole image of the board (its top-left inner corner at the pose's origin), gray background."""
+    tex = board.image(ppm)
+    sq = round(board.square * ppm)
+    R, _ = cv2.Rodrigues(np.asarray(rvec, np.float64))
+    t = np.asarray(tvec, np.float64).reshape(3)
+    # board point (X, Y) in metres -> texture pixel: inner corner (0, 0) is at texel 2 sq - 0.5 (its corner)
+    off = (2 * sq if board.kind == "chessboard" else sq) - 0.5
+    S = np.array([[1 / ppm, 0, -off / ppm], [0, 1 / ppm, -off / ppm], [0, 0, 1]])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], t]) @ S
+    # supersample x2 for antialiasing
+    up = np.diag([2.0, 2.0, 1.0])
+    up[:2, 2] = 0.5
+    big = cv2.warpPerspective(
+        tex, up @ H, (size[0] * 2, size[1] * 2), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_CONSTANT, borderValue=90
+    )
+    return cv2.resize(big, size, interpolation=cv2.INTER_AREA)

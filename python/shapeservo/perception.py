@@ -1,0 +1,545 @@
+"""Image matching: ArUco marker detection and KLT point tracking, and templates from photos.
+
+A matcher turns a frame into the image points of the particles it sees:
+``MatchResult(ids, pixels, n_seen, empty, warnings)``. Marker ``marker_ids[k]``
+is printed centred on particle ``k`` (see :mod:`shapeservo.printable`); the
+image point of a particle is the centre of its marker (intersection of the
+diagonals of the four sub-pixel refined corners).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from shapeservo.camera import Camera
+from shapeservo.errors import ShapeServoError
+from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
+from shapeservo.template import Template
+
+log = logging.getLogger("shapeservo.perception")
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """The particles seen in one frame.
+
+    Attributes:
+        ids: particle ids (k,), sorted.
+        pixels: their image points (k, 2).
+        n_seen: k.
+        empty: no particle was seen (a valid frame, flagged).
+        warnings: frame-level problems (unknown or duplicated marker ids, ...).
+        detected: (k,) True where the point comes from a marker detection, False where from KLT.
+    """
+
+    ids: np.ndarray
+    pixels: np.ndarray
+    warnings: tuple[str, ...] = ()
+    detected: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def n_seen(self) -> int:
+        return len(self.ids)
+
+    @property
+    def empty(self) -> bool:
+        return len(self.ids) == 0
+
+
+def as_gray(image: object) -> np.ndarray:
+    """A 2D uint8 image from a gray, BGR or BGRA array; ShapeServoError for anything else."""
+    if image is None:
+        raise ShapeServoError("the frame is missing (None): the image or video could not be read")
+    img = np.asarray(image)
+    if img.size == 0:
+        raise ShapeServoError(f"the frame is empty (shape {img.shape})")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if img.ndim != 2:
+        raise ShapeServoError(f"a frame must be a gray or colour image, got shape {img.shape}")
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+        elif np.issubdtype(img.dtype, np.floating) and np.all(np.isfinite(img)):
+            img = np.clip(img * (255.0 if img.max() <= 1.0 else 1.0), 0, 255).astype(np.uint8)
+        else:
+            raise ShapeServoError(f"a frame must be uint8, uint16 or float, got {img.dtype}")
+    if min(img.shape) < 8:
+        raise ShapeServoError(f"the frame is too small ({img.shape})")
+    return np.ascontiguousarray(img)
+
+
+def quad_centres(corners: np.ndarray) -> np.ndarray:
+    """Intersection of the diagonals of quads (k, 4, 2): the projective centre of each marker."""
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    h = np.concatenate([c, np.ones((len(c), 4, 1))], axis=2)
+    d1 = np.cross(h[:, 0], h[:, 2])
+    d2 = np.cross(h[:, 1], h[:, 3])
+    x = np.cross(d1, d2)
+    ok = np.abs(x[:, 2]) > 1e-12
+    out = c.mean(1)
+    out[ok] = x[ok, :2] / x[ok, 2:]
+    return out
+
+
+def _id_map(spec: MarkerSpec | None, dictionary: str, n: int | None) -> np.ndarray:
+    """Lookup marker id -> particle id (-1: not in the template)."""
+    size = dictionary_size(dictionary)
+    lut = np.full(size, -1, np.int64)
+    if spec is not None:
+        ids = np.asarray(spec.marker_ids, np.int64)
+        lut[ids] = np.arange(len(ids))
+    else:
+        m = size if n is None else min(int(n), size)
+        lut[:m] = np.arange(m)
+    return lut
+
+
+class ArucoMatcher:
+    """OpenCV ArucoDetector with sub-pixel corner refinement; a marker's centre is its particle's point.
+
+    Args:
+        spec: the template's markers (dictionary and id mapping); or give ``dictionary`` (+ ``n_particles``)
+            for marker id k = particle k.
+        refine_win: half size of the cornerSubPix window, pixels.
+    """
+
+    def __init__(
+        self,
+        spec: MarkerSpec | None = None,
+        *,
+        dictionary: str | None = None,
+        n_particles: int | None = None,
+        refine_win: int = 2,
+    ) -> None:
+        if spec is None and dictionary is None:
+            raise ShapeServoError("ArucoMatcher needs a MarkerSpec or a dictionary name")
+        self.dictionary = spec.dictionary if spec is not None else str(dictionary)
+        self.lut = _id_map(spec, self.dictionary, n_particles)
+        params = cv2.aruco.DetectorParameters()
+        # OpenCV's own sub-pixel step barely moves the corners of small markers: refine them
+        # afterwards with cv2.cornerSubPix in a (2 refine_win + 1)^2 window instead.
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        params.adaptiveThreshWinSizeMin = 5
+        params.adaptiveThreshWinSizeMax = 15
+        params.adaptiveThreshWinSizeStep = 10
+        self.refine_win = int(refine_win)
+        self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        self.detector = cv2.aruco.ArucoDetector(aruco_dictionary(self.dictionary), params)
+        self.last_corners = np.zeros((0, 4, 2))
+
+    @classmethod
+    def for_template(cls, template: Template, spec: MarkerSpec, **kw: object) -> ArucoMatcher:
+        from shapeservo.printable import check_spec
+
+        check_spec(template, spec)
+        return cls(spec, **kw)  # type: ignore[arg-type]
+
+    def match(self, image: object) -> MatchResult:
+        """Detects the markers of one frame."""
+        gray = as_gray(image)
+        corners, marker_ids, _ = self.detector.detectMarkers(gray)
+        warnings: list[str] = []
+        if marker_ids is None or len(marker_ids) == 0:
+            self.last_corners = np.zeros((0, 4, 2))
+            return MatchResult(np.zeros(0, np.int64), np.zeros((0, 2)), ("no marker seen",), np.zeros(0, bool))
+        mids = np.asarray(marker_ids, np.int64).reshape(-1)
+        flat = np.ascontiguousarray(np.asarray(corners, np.float32).reshape(-1, 1, 2))
+        if self.refine_win > 0:
+            flat = cv2.cornerSubPix(gray, flat, (self.refine_win, self.refine_win), (-1, -1), self.criteria)
+        quads = flat.reshape(-1, 4, 2).astype(np.float64)
+        pid = self.lut[mids]
+        unknown = pid < 0
+        if unknown.any():
+            warnings.append(f"marker ids not in the template ignored: {sorted(set(mids[unknown].tolist()))}")
+        keep = ~unknown
+        uniq, counts = np.unique(pid[keep], return_counts=True)
+        dup = uniq[counts > 1]
+        if dup.size:
+            warnings.append(f"particles seen twice in one frame ignored: {dup.tolist()}")
+            keep &= ~np.isin(pid, dup)
+        pid, quads = pid[keep], quads[keep]
+        order = np.argsort(pid)
+        pid, quads = pid[order], quads[order]
+        self.last_corners = quads
+        for w in warnings:
+            log.warning(w)
+        return MatchResult(pid, quad_centres(quads), tuple(warnings), np.ones(len(pid), bool))
+
+    __call__ = match
+
+
+class KltMatcher:
+    """Pyramidal Lucas-Kanade tracking of the particles' points with a forward-backward check.
+
+    The first frame, and any frame where fewer than ``reseed_fraction`` of the
+    most points seen so far survive (or every ``redetect_every`` frames), is
+    matched by the ``detector``; detections then replace tracked points.
+
+    Args:
+        detector: an ArucoMatcher (or any object with ``match(image) -> MatchResult``).
+        win_size: LK window side, pixels.
+        max_level: pyramid levels.
+        fb_threshold: largest forward-backward distance kept, pixels.
+    """
+
+    def __init__(
+        self,
+        detector: ArucoMatcher,
+        *,
+        win_size: int = 21,
+        max_level: int = 3,
+        fb_threshold: float = 0.5,
+        reseed_fraction: float = 0.9,
+        redetect_every: int = 0,
+    ) -> None:
+        self.detector = detector
+        self.win = (int(win_size), int(win_size))
+        self.max_level = int(max_level)
+        self.fb = float(fb_threshold)
+        self.reseed_fraction = float(reseed_fraction)
+        self.redetect_every = int(redetect_every)
+        self.criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+        self.reset()
+
+    def reset(self) -> None:
+        self._pyr: np.ndarray | None = None
+        self._ids = np.zeros(0, np.int64)
+        self._pts = np.zeros((0, 2), np.float32)
+        self._best = 0
+        self._since = 0
+        self.detections = 0
+
+    def match(self, image: object) -> MatchResult:
+        gray = as_gray(image)
+        pyr = gray  # (OpenCV 5's Python binding takes images, not prebuilt pyramids)
+        warnings: list[str] = []
+        ids, pts = np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
+        if self._pyr is not None and len(self._ids) and self._pyr.shape == gray.shape:
+            p0 = self._pts.reshape(-1, 1, 2)
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(
+                self._pyr, pyr, p0, None, winSize=self.win, maxLevel=self.max_level, criteria=self.criteria
+            )
+            pb, st2, _ = cv2.calcOpticalFlowPyrLK(
+                pyr, self._pyr, p1, None, winSize=self.win, maxLevel=self.max_level, criteria=self.criteria
+            )
+            fb = np.linalg.norm((pb - p0).reshape(-1, 2), axis=1)
+            h, w = gray.shape
+            q = p1.reshape(-1, 2)
+            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb)
+            ok &= (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+            ids, pts = self._ids[ok], q[ok]
+        self._since += 1
+        need = (
+            self._pyr is None
+            or len(ids) < self.reseed_fraction * self._best
+            or len(ids) == 0
+            or (self.redetect_every > 0 and self._since >= self.redetect_every)
+        )
+        detected = np.zeros(len(ids), bool)
+        if need:
+            det = self.detector.match(gray)
+            self.detections += 1
+            self._since = 0
+            warnings.extend(w for w in det.warnings if w != "no marker seen")
+            keep = ~np.isin(ids, det.ids)
+            ids = np.concatenate([det.ids, ids[keep]])
+            pts = np.concatenate([det.pixels.astype(np.float32), pts[keep]])
+            detected = np.concatenate([np.ones(len(det.ids), bool), np.zeros(int(keep.sum()), bool)])
+            order = np.argsort(ids)
+            ids, pts, detected = ids[order], pts[order], detected[order]
+        self._pyr, self._ids, self._pts = pyr, ids, np.ascontiguousarray(pts, np.float32)
+        self._best = max(self._best, len(ids))
+        if len(ids) == 0:
+            warnings.append("no particle seen")
+        return MatchResult(ids, pts.astype(np.float64), tuple(warnings), detected)
+
+    __call__ = match
+
+
+# ------------------------------------------------------------------ templates from photos
+
+
+@dataclass(frozen=True)
+class PhotoTemplate:
+    """A rest shape measured from one photo of the flattened object.
+
+    Attributes:
+        template: particles in marker-id order, z = 0, metres, Delaunay mesh.
+        marker_ids: marker id of each particle.
+        spec: the MarkerSpec to save with the template.
+        plane_normal: the sheet's normal in the camera frame.
+    """
+
+    template: Template
+    marker_ids: np.ndarray
+    spec: MarkerSpec
+    plane_normal: np.ndarray
+
+
+def template_from_photo(
+    image: object,
+    camera: Camera,
+    *,
+    marker_size_m: float,
+    dictionary: str,
+    bending: float = 1.0,
+    min_markers: int = 4,
+) -> PhotoTemplate:
+    """The rest shape of a flat marker sheet from one photo.
+
+    Markers are detected, their corners undistorted, each marker's pose is
+    estimated (solvePnP, IPPE_SQUARE); the sheet's plane is fitted to all
+    corners, the marker centres' lines of sight are intersected with it, and
+    the scale is fixed so that the markers' mean side equals ``marker_size_m``.
+    The in-plane axes follow the markers' edges (x along the top edge of the
+    markers); the origin is the centroid.
+    """
+    if not (np.isfinite(marker_size_m) and marker_size_m > 0):
+        raise ShapeServoError(f"marker_size_m must be > 0, got {marker_size_m}")
+    matcher = ArucoMatcher(dictionary=dictionary)
+    res = matcher.match(image)
+    quads = matcher.last_corners
+    if len(res.ids) < max(3, int(min_markers)):
+        raise ShapeServoError(f"only {len(res.ids)} markers of {dictionary} found in the photo; need {min_markers}")
+    s = float(marker_size_m)
+    obj = np.array([[-s / 2, s / 2, 0], [s / 2, s / 2, 0], [s / 2, -s / 2, 0], [-s / 2, -s / 2, 0]])
+    K = camera.K
+    dist = camera.dist if camera.dist is not None else np.zeros(5)
+    cloud = []
+    for q in quads:
+        ok, rvec, tvec = cv2.solvePnP(obj, q.reshape(4, 1, 2), K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        cloud.append(obj @ R.T + tvec.ravel())
+    if len(cloud) < 3:
+        raise ShapeServoError("marker poses could not be estimated")
+    cloud_arr = np.concatenate(cloud)
+    centroid = cloud_arr.mean(0)
+    _, _, vt = np.linalg.svd(cloud_arr - centroid)
+    normal = vt[2] / np.linalg.norm(vt[2])
+    if normal @ centroid > 0:
+        normal = -normal
+    dist_plane = float(-normal @ centroid)  # plane: n . X + d = 0 with d > 0 (camera on the normal's side)
+
+    def on_plane(pix: np.ndarray) -> np.ndarray:
+        r = camera.rays(pix)
+        t = -dist_plane / (r @ normal)
+        return r * t[:, None]
+
+    corners3 = on_plane(quads.reshape(-1, 2)).reshape(-1, 4, 3)
+    sides = np.linalg.norm(np.roll(corners3, -1, axis=1) - corners3, axis=2)
+    scale = s / float(np.mean(sides))
+    corners3 *= scale
+    centres3 = on_plane(res.pixels) * scale
+    # in-plane frame: x along the markers' top edges (corner 0 -> 1)
+    ex = (corners3[:, 1] - corners3[:, 0]).sum(0)
+    ex -= normal * (ex @ normal)
+    ex /= np.linalg.norm(ex)
+    ey = np.cross(-normal, ex)  # image-down direction of the markers (corner 0 -> 3) for a sheet facing the camera
+    if ey @ (corners3[:, 3] - corners3[:, 0]).sum(0) < 0:
+        ey = -ey
+    c0 = centres3.mean(0)
+    xy = np.column_stack([(centres3 - c0) @ ex, (centres3 - c0) @ ey])
+    rest = np.column_stack([xy, np.zeros(len(xy))])
+    spec_ids = np.array([int(np.flatnonzero(matcher.lut == p)[0]) for p in res.ids], np.int64)
+    template = Template(rest, bending=bending)
+    spec = MarkerSpec(dictionary, s, spec_ids)
+    return PhotoTemplate(template, spec_ids, spec, normal)
+
+
+# ------------------------------------------------------------------ video sources and the track pipeline
+
+_IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
+
+
+def open_source(source: str | int):  # type: ignore[no-untyped-def]
+    """Iterator of (name, frame or None) over a video file, a folder of images or a camera index.
+
+    ShapeServoError when the source cannot be opened; a frame that cannot be read
+    inside a folder gives (name, None) so that the run goes on.
+    """
+    from pathlib import Path
+
+    if isinstance(source, int) or (isinstance(source, str) and source.isdigit()):
+        cap = cv2.VideoCapture(int(source))
+        if not cap.isOpened():
+            raise ShapeServoError(f"cannot open camera {source}")
+        return _video_frames(cap, f"camera{source}")
+    path = Path(source)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in _IMAGE_EXT)
+        if not files:
+            raise ShapeServoError(f"folder {path} holds no images ({', '.join(sorted(_IMAGE_EXT))})")
+        return ((p.name, cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)) for p in files)
+    if not path.exists():
+        raise ShapeServoError(f"source {path} does not exist")
+    if path.suffix.lower() in _IMAGE_EXT:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise ShapeServoError(f"cannot read image {path}")
+        return iter([(path.name, img)])
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise ShapeServoError(f"cannot open video {path} (not a video file, or no codec)")
+    ok, first = cap.read()
+    if not ok or first is None:
+        raise ShapeServoError(f"video {path} has no readable frame")
+    return _video_frames(cap, path.name, first)
+
+
+def _video_frames(cap: cv2.VideoCapture, name: str, first: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+    i = 0
+    if first is not None:
+        yield f"{name}#{i}", first
+        i += 1
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        yield f"{name}#{i}", frame
+        i += 1
+    cap.release()
+
+
+@dataclass
+class TrackRun:
+    """Per-frame output of :func:`track_frames` (F frames, n particles)."""
+
+    shapes: np.ndarray
+    n_seen: np.ndarray
+    ok: np.ndarray
+    flags: list[str]
+    names: list[str]
+    residual: np.ndarray
+    iterations: np.ndarray
+
+    def save(self, path: object) -> None:
+        np.savez(
+            str(path),
+            shapes=self.shapes,
+            n_seen=self.n_seen,
+            ok=self.ok,
+            flags=np.asarray(self.flags, dtype=str),
+            names=np.asarray(self.names, dtype=str),
+            residual=self.residual,
+            iterations=self.iterations,
+        )
+
+
+def draw_overlay(
+    frame: np.ndarray, camera: Camera, template: Template, shape: np.ndarray | None, match: MatchResult | None
+) -> np.ndarray:
+    """BGR image: the reprojected mesh (blue) and the matched points (green)."""
+    img = cv2.cvtColor(as_gray(frame), cv2.COLOR_GRAY2BGR)
+    if shape is not None and np.all(shape[:, 2] > 0):
+        px = camera.project(shape)
+        for a, b in template.edges_a:
+            p, q = px[a], px[b]
+            if np.all(np.isfinite([p, q])) and np.all(np.abs([p, q]) < 1e5):
+                cv2.line(
+                    img,
+                    tuple(int(v) for v in np.rint(p)),
+                    tuple(int(v) for v in np.rint(q)),
+                    (255, 128, 0),
+                    1,
+                    cv2.LINE_AA,
+                )
+    if match is not None:
+        for p in match.pixels:
+            cv2.circle(img, (round(p[0]), round(p[1])), 3, (0, 255, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def track_frames(
+    frames,  # iterable of (name, frame or None)
+    template: Template,
+    camera: Camera,
+    matcher: ArucoMatcher | KltMatcher,
+    *,
+    known_ids: np.ndarray | None = None,
+    known_points: np.ndarray | None = None,
+    overlay: object | None = None,
+    fps: float = 30.0,
+    progress: bool = False,
+    total: int | None = None,
+    tracker_kwargs: dict[str, object] | None = None,
+) -> TrackRun:
+    """Matches and tracks every frame: from scratch until a frame has >= 3 particles, warm-started after.
+
+    A frame that is unreadable, empty or has no usable match is logged,
+    flagged and given the previous shape (NaN before the first tracked frame).
+    """
+    from shapeservo.tracker import ShapeTracker
+
+    tracker = ShapeTracker(template, camera, **(tracker_kwargs or {}))
+    shapes, n_seen, oks, flags, names, residual, iters = [], [], [], [], [], [], []
+    current: np.ndarray | None = None
+    writer = None
+    it = frames
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, total=total, unit="frame", desc="tracking")
+    for name, frame in it:
+        flag, match, res = "", None, None
+        try:
+            if frame is None:
+                raise ShapeServoError("unreadable frame")
+            gray = as_gray(frame)
+            if camera.size is not None and (gray.shape[1], gray.shape[0]) != camera.size:
+                raise ShapeServoError(f"frame is {gray.shape[1]} x {gray.shape[0]}, the camera {camera.size}")
+            match = matcher.match(gray)
+            if match.warnings:
+                flag = "; ".join(match.warnings)
+            kid = known_ids
+            kpt = (
+                None
+                if known_points is None
+                else (known_points[len(shapes)] if known_points.ndim == 3 else known_points)
+            )
+            if current is None:
+                if match.n_seen + (0 if kid is None else len(kid)) < 3:
+                    raise ShapeServoError(f"{match.n_seen} particles seen; the first shape needs 3")
+                r = tracker.initialize_result(match.pixels, match.ids, known_ids=kid, known_points=kpt)
+            else:
+                r = tracker.track(match.pixels, match.ids, known_ids=kid, known_points=kpt)
+            current, res = r.shape.copy(), r
+        except (ShapeServoError, RuntimeError, cv2.error) as exc:
+            flag = f"{flag}; {exc}" if flag else str(exc)
+            log.warning("frame %s: %s", name, exc)
+        shapes.append(current if current is not None else np.full((template.n, 3), np.nan))
+        n_seen.append(0 if match is None else match.n_seen)
+        oks.append(res is not None)
+        flags.append(flag)
+        names.append(str(name))
+        residual.append(np.nan if res is None else res.residual)
+        iters.append(0 if res is None else res.iterations)
+        if overlay is not None and frame is not None and np.size(frame):
+            try:
+                img = draw_overlay(frame, camera, template, current, match)
+                if writer is None:
+                    writer = cv2.VideoWriter(
+                        str(overlay), cv2.VideoWriter_fourcc(*"mp4v"), fps, (img.shape[1], img.shape[0])
+                    )
+                    if not writer.isOpened():
+                        raise ShapeServoError(f"cannot write overlay video {overlay}")
+                writer.write(img)
+            except ShapeServoError:
+                raise
+            except cv2.error as exc:
+                log.warning("frame %s: overlay failed: %s", name, exc)
+    if writer is not None:
+        writer.release()
+    if not shapes:
+        raise ShapeServoError("the source gave no frame")
+    return TrackRun(
+        np.stack(shapes), np.asarray(n_seen), np.asarray(oks), flags, names, np.asarray(residual), np.asarray(iters)
+    )

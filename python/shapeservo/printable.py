@@ -1,0 +1,287 @@
+"""Printable marker sheets: an ArUco marker centred on every particle of a flat template.
+
+Marker ``marker_ids[k]`` (by default ``k``) is printed centred on particle ``k``.
+A marker template is stored as the template NPZ plus a JSON side file with the
+same stem (``NAME.npz`` + ``NAME.json``) holding the dictionary name, the marker
+size and the id mapping.
+
+Texture coordinates: the sheet image has ``ppm`` pixels per metre; pixel
+``(u, v)`` (OpenCV convention, integer coordinates at pixel centres) lies at
+rest-plane point ``x = x0 + (u + 0.5) / ppm``, ``y = y0 + (v + 0.5) / ppm``:
+image columns follow the template's x axis and rows its y axis.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shapeservo.errors import ShapeServoError
+from shapeservo.template import Template
+
+SIDE_FORMAT = "shapeservo-markers-1"
+INCH = 0.0254
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """The predefined OpenCV ArUco dictionary called ``name`` (e.g. ``"DICT_4X4_100"``)."""
+    key = str(name).upper()
+    if not key.startswith("DICT_") or not hasattr(cv2.aruco, key):
+        raise ShapeServoError(f"unknown ArUco dictionary {name!r} (expected e.g. DICT_4X4_50, DICT_5X5_100)")
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, key))
+
+
+def dictionary_size(name: str) -> int:
+    """Number of markers in the dictionary."""
+    return int(aruco_dictionary(name).bytesList.shape[0])
+
+
+def smallest_dictionary(n: int, bits: int = 4) -> str:
+    """The smallest ``DICT_{bits}X{bits}_*`` dictionary with at least n markers."""
+    for size in (50, 100, 250, 1000):
+        if size >= n:
+            return f"DICT_{bits}X{bits}_{size}"
+    raise ShapeServoError(f"no {bits}x{bits} ArUco dictionary has {n} markers (at most 1000)")
+
+
+def marker_bits(dictionary: str, marker_id: int) -> np.ndarray:
+    """The marker's cells including its one-cell black border, (b+2, b+2) uint8 0/255."""
+    d = aruco_dictionary(dictionary)
+    b = int(d.markerSize)
+    if not 0 <= int(marker_id) < dictionary_size(dictionary):
+        raise ShapeServoError(f"marker id {marker_id} is not in {dictionary} (0..{dictionary_size(dictionary) - 1})")
+    return cv2.aruco.generateImageMarker(d, int(marker_id), b + 2, borderBits=1)
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """How a template is printed: dictionary, marker side (m) and the marker id of each particle."""
+
+    dictionary: str
+    marker_size: float
+    marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def id_to_particle(self) -> dict[int, int]:
+        return {int(m): k for k, m in enumerate(self.marker_ids)}
+
+    def to_dict(self, n: int) -> dict[str, object]:
+        return {
+            "format": SIDE_FORMAT,
+            "dictionary": self.dictionary,
+            "marker_size_m": float(self.marker_size),
+            "n_particles": int(n),
+            "marker_ids": [int(v) for v in self.marker_ids],
+        }
+
+
+def check_spec(template: Template, spec: MarkerSpec) -> None:
+    """ShapeServoError unless ``spec`` fits ``template`` (ids unique, in the dictionary, one per particle)."""
+    size = dictionary_size(spec.dictionary)
+    ids = np.asarray(spec.marker_ids)
+    if len(ids) != template.n:
+        raise ShapeServoError(f"the marker file maps {len(ids)} markers but the template has {template.n} particles")
+    if len(ids) and (ids.min() < 0 or ids.max() >= size):
+        raise ShapeServoError(
+            f"marker ids up to {int(ids.max())} do not fit {spec.dictionary}, which has {size} markers"
+        )
+    if len(np.unique(ids)) != len(ids):
+        raise ShapeServoError("the marker file maps the same marker id to two particles")
+    if not (np.isfinite(spec.marker_size) and spec.marker_size > 0):
+        raise ShapeServoError(f"marker size must be > 0 m, got {spec.marker_size}")
+
+
+def default_marker_size(template: Template, fraction: float = 0.65) -> float:
+    """``fraction`` of the smallest distance between two particles, metres."""
+    p = template.rest
+    d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+    d[np.diag_indices(len(p))] = np.inf
+    return float(fraction * d.min())
+
+
+def _plane_xy(template: Template) -> np.ndarray:
+    rest = template.rest
+    if np.ptp(rest[:, 2]) > 1e-9:
+        raise ShapeServoError("a printable template must be flat in z = const (its rest z values differ)")
+    return rest[:, :2]
+
+
+@dataclass(frozen=True)
+class SheetLayout:
+    """Where the printed sheet lies in the rest plane: origin (x0, y0) of its top-left corner, size (m)."""
+
+    x0: float
+    y0: float
+    width: float
+    height: float
+
+    def texture_coords(self, xy: np.ndarray, ppm: float) -> np.ndarray:
+        """Pixel coordinates (N, 2) in a sheet image of ``ppm`` pixels per metre of rest points (N, 2)."""
+        return (np.asarray(xy, dtype=np.float64) - [self.x0, self.y0]) * ppm - 0.5
+
+
+def sheet_layout(template: Template, marker_size: float, margin: float | None = None) -> SheetLayout:
+    """Bounding box of the particles, grown by half a marker plus a white margin (default marker/4, >= 3 mm)."""
+    xy = _plane_xy(template)
+    m = max(marker_size / 4.0, 0.003) if margin is None else float(margin)
+    pad = marker_size / 2.0 + m
+    lo, hi = xy.min(0) - pad, xy.max(0) + pad
+    return SheetLayout(float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+
+
+def _coverage(lo: float, n_cells: int, cell: float, start: int, count: int) -> np.ndarray:
+    """(count, n_cells) area of pixel [start+i-0.5, start+i+0.5] inside cell j = [lo+j*cell, lo+(j+1)*cell]."""
+    px = start + np.arange(count)[:, None]
+    a = lo + np.arange(n_cells)[None, :] * cell
+    return np.clip(np.minimum(px + 0.5, a + cell) - np.maximum(px - 0.5, a), 0.0, None)
+
+
+def render_sheet(
+    template: Template,
+    spec: MarkerSpec,
+    ppm: float,
+    layout: SheetLayout | None = None,
+) -> tuple[np.ndarray, SheetLayout]:
+    """The printed sheet as a grayscale uint8 image at ``ppm`` pixels per metre, and its layout.
+
+    Each marker is drawn with exact box-filter antialiasing at its sub-pixel
+    position, so its centre in the image is exactly its particle's texture coordinate.
+    """
+    check_spec(template, spec)
+    layout = layout or sheet_layout(template, spec.marker_size)
+    w = round(layout.width * ppm)
+    h = round(layout.height * ppm)
+    if w * h > 400e6:
+        raise ShapeServoError(f"sheet image of {w} x {h} pixels is too large; lower the resolution")
+    img = np.full((h, w), 255.0)
+    centres = layout.texture_coords(_plane_xy(template), ppm)
+    side = spec.marker_size * ppm
+    for k, (cu, cv) in enumerate(centres):
+        bits = marker_bits(spec.dictionary, int(spec.marker_ids[k])).astype(np.float64) / 255.0
+        nc = bits.shape[0]
+        cell = side / nc
+        u_lo, v_lo = cu - side / 2.0, cv - side / 2.0
+        u0, v0 = int(np.floor(u_lo)), int(np.floor(v_lo))
+        u1, v1 = int(np.ceil(u_lo + side)) + 1, int(np.ceil(v_lo + side)) + 1
+        u0c, v0c, u1c, v1c = max(u0, 0), max(v0, 0), min(u1, w), min(v1, h)
+        if u1c <= u0c or v1c <= v0c:
+            continue
+        ox = _coverage(u_lo, nc, cell, u0c, u1c - u0c)
+        oy = _coverage(v_lo, nc, cell, v0c, v1c - v0c)
+        cover = oy.sum(1)[:, None] * ox.sum(1)[None, :]
+        value = oy @ bits @ ox.T  # white-weighted coverage
+        patch = img[v0c:v1c, u0c:u1c]
+        img[v0c:v1c, u0c:u1c] = patch * (1.0 - cover) + 255.0 * value
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), layout
+
+
+# ------------------------------------------------------------------ files
+
+
+def side_path(template_path: str | PathLike[str]) -> Path:
+    """The JSON side file of a template NPZ: same stem, ``.json``."""
+    return Path(template_path).with_suffix(".json")
+
+
+def save_marker_template(path: str | PathLike[str], template: Template, spec: MarkerSpec) -> tuple[Path, Path]:
+    """Writes ``path`` (template NPZ) and its JSON side file; returns both paths."""
+    check_spec(template, spec)
+    npz = Path(path)
+    if npz.suffix != ".npz":
+        npz = npz.with_suffix(".npz")
+    template.save(npz)
+    side = side_path(npz)
+    side.write_text(json.dumps(spec.to_dict(template.n), indent=2))
+    return npz, side
+
+
+def load_marker_spec(side: str | PathLike[str], template: Template) -> MarkerSpec:
+    """Reads a JSON side file and checks it against the template."""
+    side = Path(side)
+    try:
+        data = json.loads(side.read_text())
+    except (OSError, ValueError) as exc:
+        raise ShapeServoError(f"cannot read marker file {side}: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != SIDE_FORMAT:
+        raise ShapeServoError(f"{side} is not a shapeservo marker file (format {SIDE_FORMAT!r} missing)")
+    try:
+        spec = MarkerSpec(
+            str(data["dictionary"]),
+            float(data["marker_size_m"]),
+            np.asarray(data.get("marker_ids", list(range(template.n))), dtype=np.int64).reshape(-1),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ShapeServoError(f"marker file {side} has a missing or malformed key: {exc}") from exc
+    n = data.get("n_particles")
+    if n is not None and int(n) != template.n:
+        raise ShapeServoError(f"marker file {side} is for {n} particles, the template has {template.n}")
+    check_spec(template, spec)
+    return spec
+
+
+def load_marker_template(path: str | PathLike[str]) -> tuple[Template, MarkerSpec]:
+    """Reads a template NPZ and its JSON side file."""
+    template = Template.load(path)
+    side = side_path(path)
+    if not side.exists():
+        raise ShapeServoError(f"{path} has no marker file {side} (write it with `shapeservo make-template`)")
+    return template, load_marker_spec(side, template)
+
+
+def make_template(
+    out: str | PathLike[str],
+    rows: int,
+    cols: int,
+    width: float,
+    height: float,
+    *,
+    dictionary: str | None = None,
+    marker_size: float | None = None,
+    dpi: float = 300.0,
+    bending: float = 1.0,
+) -> dict[str, Path]:
+    """Writes NAME.npz, NAME.json, NAME.png (at ``dpi``) and NAME.pdf (true scale) for a grid template."""
+    template = Template.grid(rows, cols, width, height, bending=bending)
+    dictionary = dictionary or smallest_dictionary(template.n)
+    size = default_marker_size(template) if marker_size is None else float(marker_size)
+    spec = MarkerSpec(dictionary, size, np.arange(template.n, dtype=np.int64))
+    check_spec(template, spec)
+    base = Path(out)
+    if base.suffix in (".npz", ".json", ".png", ".pdf"):
+        base = base.with_suffix("")
+    base.parent.mkdir(parents=True, exist_ok=True)
+    npz, side = save_marker_template(base.with_suffix(".npz"), template, spec)
+    ppm = dpi / INCH
+    img, layout = render_sheet(template, spec, ppm)
+    png = base.with_suffix(".png")
+    _write_png(png, img, dpi)
+    pdf = base.with_suffix(".pdf")
+    _write_pdf(pdf, img, layout)
+    return {"template": npz, "markers": side, "png": png, "pdf": pdf}
+
+
+def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:
+    try:
+        from PIL import Image  # matplotlib depends on Pillow; it records the DPI for true-scale printing
+
+        Image.fromarray(img).save(path, dpi=(dpi, dpi))
+    except ImportError:  # pragma: no cover
+        if not cv2.imwrite(str(path), img):
+            raise ShapeServoError(f"cannot write {path}") from None
+
+
+def _write_pdf(path: Path, img: np.ndarray, layout: SheetLayout) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(layout.width / INCH, layout.height / INCH))
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest", extent=(0, 1, 0, 1), aspect="auto")
+    ax.set_axis_off()
+    fig.savefig(path, format="pdf", dpi=max(72, img.shape[1] / (layout.width / INCH)))
