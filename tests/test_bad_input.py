@@ -654,12 +654,10 @@ def test_overflowing_warm_start_raises_diverged_and_keeps_the_previous_shape() -
     assert np.all(np.isfinite(tracker.track(PX, IDS).shape))
 
 
-@pytest.mark.xfail(strict=True, reason="Rust binding: _core.rigid_fit does not check its inputs are finite")
 @pytest.mark.parametrize("scale", [np.nan, np.inf, 1e300], ids=["nan", "inf", "1e300"])
 def test_rigid_fit_of_non_finite_or_overflowing_points(scale: float) -> None:
     _finite_or_bad_input(lambda: _core.rigid_fit(TRUTH[:4] * scale, TRUTH[:4]))
 
 
-@pytest.mark.xfail(strict=True, reason="Rust: from_pose_error of a huge finite angle returns NaN")
 def test_from_pose_error_of_a_huge_angle() -> None:
     _finite_or_bad_input(lambda: _core.from_pose_error(np.array([0, 0, 0, 1e300, 0, 0.0])))

@@ -61,7 +61,14 @@ def _simulate(args: argparse.Namespace) -> int:
         if args.out
         else Path("runs") / f"{scenario.name}-seed{args.seed if args.seed is not None else scenario.seed}"
     )
-    result = simulate(scenario, seed=args.seed, iterations=args.iterations, out_dir=out, progress=not args.quiet)
+    result = simulate(
+        scenario,
+        seed=args.seed,
+        iterations=args.iterations,
+        out_dir=out,
+        progress=not args.quiet,
+        perception=args.perception,
+    )
     print(
         f"{result.scenario} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "
         f"{result.iterations} iterations; final max servo error {result.final_max_servo_error_mm:.3f} mm, "
@@ -69,6 +76,12 @@ def _simulate(args: argparse.Namespace) -> int:
         f"{result.loop_ms_median:.2f} ms (tracking {result.tracking_ms_median:.2f}, control "
         f"{result.control_ms_median:.2f}, IK {result.ik_ms_median:.2f})"
     )
+    if result.detected_per_iteration:
+        det = sorted(result.detected_per_iteration)
+        print(
+            f"perception images: markers detected per frame median {det[len(det) // 2]}, min {det[0]} "
+            f"of {scenario.template.n}; desired shape inferred within {result.desired_max_inference_error_mm:.2f} mm"
+        )
     if result.tracking_diverged:
         print("shapeservo: warning: the shape tracker diverged", file=sys.stderr)
     if result.message:
@@ -185,6 +198,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the scenario's)")
     p.add_argument("--out", help="output directory (default runs/NAME-seedN)")
+    p.add_argument(
+        "--perception",
+        choices=["synthetic", "images"],
+        default="synthetic",
+        help="synthetic: noisy projections of random particles; images: ArUco detections in rendered frames",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_simulate)
 

@@ -28,7 +28,7 @@ from shapeservo.scenario import ConfigSpec, Scenario, load_scenario
 from shapeservo.synthetic import cylinder_bend
 from shapeservo.template import Template
 from shapeservo.tracker import ShapeTracker
-from shapeservo.world import Observation, World, rigid_fit
+from shapeservo.world import Observation, RenderedView, World, rigid_fit
 
 __all__ = ["ServoResult", "ServoSetup", "build_setup", "simulate", "write_outputs"]
 
@@ -91,6 +91,8 @@ class ServoResult:
     tracking_not_converged: int = 0
     stopped: str | None = None
     message: str = ""
+    perception: str = "synthetic"
+    detected_per_iteration: list[int] = field(default_factory=list)
     trajectory: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -243,8 +245,16 @@ def simulate(
     out_dir: str | Path | None = None,
     progress: bool = False,
     setup: ServoSetup | None = None,
+    perception: str = "synthetic",
 ) -> ServoResult:
     """Runs the closed loop; writes result.json, errors.png, shapes.png, trajectory.npz to ``out_dir`` if given.
+
+    ``perception = "synthetic"``: each iteration observes random visible particles' projections plus
+    Gaussian pixel noise (``noise.sigma_px``). ``perception = "images"``: each iteration renders the
+    camera image of the true shape (the printed marker sheet, the gripped and clamped patches hidden by
+    occluders, see :class:`~shapeservo.world.RenderedView`) and the matches are ArUco detections in it,
+    ``noise.matches`` of them drawn among the detected markers; the desired and the first shape are
+    inferred from ``noise.init_frames`` rendered images of the static scene (detections averaged).
 
     An unreachable IK target stops the run (``stopped = "ik"``, ``message`` names the arm); a tracked
     shape further than ``tracker.divergence_mm`` from the truth is flagged (``tracking_diverged = True``,
@@ -255,6 +265,8 @@ def simulate(
     n_iter = s.iterations if iterations is None else int(iterations)
     if n_iter < 1:
         raise ShapeServoError(f"iterations = {n_iter} is out of range: >= 1")
+    if perception not in ("synthetic", "images"):
+        raise ShapeServoError(f"perception = {perception!r} must be 'synthetic' or 'images'")
     st = build_setup(s) if setup is None else setup
     rng = np.random.default_rng(seed)
     world = World(
@@ -288,13 +300,25 @@ def simulate(
     pinned = st.pinned_ids
     n_all = st.true_template.n
 
+    view = None
+    if perception == "images":
+        view = RenderedView(
+            st.true_template,
+            st.camera,
+            [*st.arm_patch_ids, *(np.array(f.patch) for f in s.fixed_patches)],
+            reference_shape=st.initial_shape,
+        )
+    detected: list[int] = []
     # The desired shape: from-scratch SfT on the camera's view of the (reachable) desired configuration.
-    des_obs = _static_view(world, rng, s, st.desired_shape)
+    if view is None:
+        des_obs = _static_view(world, rng, s, st.desired_shape)
+    else:
+        des_obs = view.static(rng, st.desired_shape, s.init_frames)
     desired = tracker.initialize(
         des_obs.pixels, des_obs.ids, known_ids=pinned, known_points=st.known_points(st.q_desired)
     )
     # The first tracked shape: from-scratch SfT on the initial view.
-    init_obs = _static_view(world, rng, s, None)
+    init_obs = _static_view(world, rng, s, None) if view is None else view.static(rng, world.shape, s.init_frames)
     qs = [q.copy() for q in st.q_initial]
     tracker.initialize(init_obs.pixels, init_obs.ids, known_ids=pinned, known_points=st.known_points(qs))
 
@@ -319,7 +343,12 @@ def simulate(
         bar = tqdm(total=n_iter, desc=s.name, unit="it")
     lo, hi = s.matches
     for k in range(n_iter):
-        obs = world.observe(rng, count=int(rng.integers(lo, hi + 1)), sigma_px=s.sigma_px)
+        count = int(rng.integers(lo, hi + 1))
+        if view is None:
+            obs = world.observe(rng, count=count, sigma_px=s.sigma_px)
+        else:
+            obs, n_det = view.observe(rng, world.shape, count)
+            detected.append(n_det)
         t0 = time.perf_counter()
         known = st.known_points(qs)
         try:
@@ -405,6 +434,8 @@ def simulate(
         tracking_not_converged=not_conv,
         stopped=stopped,
         message=message,
+        perception=perception,
+        detected_per_iteration=detected,
         trajectory={
             "true": np.stack(true_traj),
             "tracked": np.stack(tracked_traj) if tracked_traj else np.empty((0, n_all, 3)),

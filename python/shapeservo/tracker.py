@@ -9,7 +9,7 @@ import numpy as np
 from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray, float_array, id_array, points
 from shapeservo.camera import Camera
-from shapeservo.errors import ShapeServoError, TrackingDivergedError
+from shapeservo.errors import ShapeServoError
 from shapeservo.template import Template
 
 
@@ -126,10 +126,7 @@ class ShapeTracker:
     ) -> TrackResult:
         """As :meth:`initialize`, returning the iterations and residual too."""
         args = self._inputs(pixels, ids, known_ids, known_points)
-        previous = self._core.shape
-        return self._finite(
-            TrackResult(*self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps)), previous
-        )
+        return TrackResult(*self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps))
 
     def track(
         self,
@@ -148,18 +145,7 @@ class ShapeTracker:
                 (camera frame, metres) from the robots' forward kinematics.
         """
         args = self._inputs(pixels, ids, known_ids, known_points)
-        previous = self._core.shape
-        return self._finite(TrackResult(*self._core.track(*args)), previous)
-
-    def _finite(self, result: TrackResult, previous: FloatArray) -> TrackResult:
-        """`result`, or TrackingDivergedError (stored shape restored) when its shape is not finite."""
-        if not np.all(np.isfinite(result.shape)):
-            self._core.reset(previous)
-            raise TrackingDivergedError(
-                f"the tracked shape is not finite after {result.iterations} iterations "
-                "(inputs too large for float64?); the previous shape was kept"
-            )
-        return result
+        return TrackResult(*self._core.track(*args))
 
     def _inputs(
         self, pixels: object, ids: object, known_ids: object | None, known_points: object | None

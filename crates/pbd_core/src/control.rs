@@ -168,17 +168,20 @@ impl ShapeController {
             return Err(Error::ShapeMismatch { what: "camera_from_ee poses", expected, got });
         }
         self.interpolate(tracked, desired)?;
-        (0..self.patches.len()).map(|k| Ok(self.command(k, &camera_from_ee[k]))).collect()
+        (0..self.patches.len()).map(|k| self.command(k, &camera_from_ee[k])).collect()
     }
 
-    fn command(&mut self, k: usize, camera_from_ee: &Isometry3<f64>) -> GripperCommand {
+    fn command(&mut self, k: usize, camera_from_ee: &Isometry3<f64>) -> Result<GripperCommand> {
         let patch = &self.patches[k];
         self.scratch.clear();
         self.scratch.extend(patch.ids.iter().map(|&i| self.predicted[i]));
-        let camera_from_target = rigid_fit(&patch.points_ee, &self.scratch).expect("patch validated non-degenerate");
+        let camera_from_target = rigid_fit(&patch.points_ee, &self.scratch).map_err(|why| Error::DegeneratePatch {
+            patch: k,
+            reason: format!("the predicted positions cannot be fitted: {}", why.describe()),
+        })?;
         let error = pose_error(&(camera_from_ee.inverse() * camera_from_target));
         let (t, r) = saturate(&error.0, &error.1, self.params.max_step_m, self.params.max_step_rad);
-        let camera_from_next = camera_from_ee * from_pose_error(&t, &r);
-        GripperCommand { camera_from_target, error, camera_from_next }
+        let camera_from_next = camera_from_ee * from_pose_error(&t, &r)?;
+        Ok(GripperCommand { camera_from_target, error, camera_from_next })
     }
 }

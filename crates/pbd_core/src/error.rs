@@ -114,6 +114,12 @@ pub enum Error {
         /// Why.
         reason: &'static str,
     },
+    /// The solver produced a non-finite shape (inputs too large for float64).
+    #[error("the tracked shape is not finite after {iterations} iterations (inputs too large for float64?); the previous shape was kept")]
+    Diverged {
+        /// Iterations run.
+        iterations: usize,
+    },
     /// Nothing constrains the shape.
     #[error("{0}")]
     Underdetermined(String),

@@ -22,6 +22,8 @@ pub enum FitFailure {
     TooFew,
     /// The source points are (nearly) on one line: the rotation about it is free.
     Collinear,
+    /// A coordinate is NaN or infinite, or so large that the fit overflows.
+    NonFinite,
 }
 
 impl FitFailure {
@@ -31,6 +33,7 @@ impl FitFailure {
             Self::LengthMismatch => "source and target point counts differ",
             Self::TooFew => "fewer than 3 particles",
             Self::Collinear => "its particles are collinear (fewer than 3 non-collinear particles)",
+            Self::NonFinite => "a coordinate is NaN, infinite or too large to fit",
         }
     }
 }
@@ -39,6 +42,9 @@ impl FitFailure {
 pub fn check_spans_plane(points: &[Vec3]) -> Result<(), FitFailure> {
     if points.len() < 3 {
         return Err(FitFailure::TooFew);
+    }
+    if points.iter().any(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(FitFailure::NonFinite);
     }
     let centroid = points.iter().sum::<Vec3>() / points.len() as f64;
     let scatter: Matrix3<f64> = points.iter().map(|p| (p - centroid) * (p - centroid).transpose()).sum();
@@ -55,6 +61,9 @@ pub fn rigid_fit(source: &[Vec3], target: &[Vec3]) -> Result<Isometry3<f64>, Fit
     if source.len() != target.len() {
         return Err(FitFailure::LengthMismatch);
     }
+    if source.iter().chain(target).any(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(FitFailure::NonFinite);
+    }
     check_spans_plane(source)?;
     let n = source.len() as f64;
     let (cs, ct) = (source.iter().sum::<Vec3>() / n, target.iter().sum::<Vec3>() / n);
@@ -67,5 +76,10 @@ pub fn rigid_fit(source: &[Vec3], target: &[Vec3]) -> Result<Isometry3<f64>, Fit
     let rotation = Rotation3::from_matrix_unchecked(v * fix * u.transpose());
     let rotation = UnitQuaternion::from_rotation_matrix(&rotation);
     let translation = ct - rotation * cs;
-    Ok(Isometry3::from_parts(Translation3::from(translation), rotation))
+    let fit = Isometry3::from_parts(Translation3::from(translation), rotation);
+    if fit.to_homogeneous().iter().all(|v| v.is_finite()) {
+        Ok(fit)
+    } else {
+        Err(FitFailure::NonFinite)
+    }
 }

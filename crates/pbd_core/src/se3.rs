@@ -42,9 +42,21 @@ pub fn pose_error(e_from_t: &Isometry3<f64>) -> (Vec3, Vec3) {
 }
 
 /// The transform with pose error (t, θu): the inverse of [`pose_error`].
-pub fn from_pose_error(t: &Vec3, theta_u: &Vec3) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::from(*t), UnitQuaternion::from_scaled_axis(*theta_u))
+/// Refuses non-finite input and rotation vectors beyond [`MAX_ROTATION_RAD`].
+pub fn from_pose_error(t: &Vec3, theta_u: &Vec3) -> Result<Isometry3<f64>> {
+    let fail = |reason: String| Error::NotRigid { what: "pose error (t, theta*u)".into(), reason };
+    if !t.iter().chain(theta_u.iter()).all(|v| v.is_finite()) {
+        return Err(fail("it contains NaN or inf".into()));
+    }
+    if theta_u.norm() > MAX_ROTATION_RAD {
+        return Err(fail(format!("|theta*u| = {:e} rad exceeds {MAX_ROTATION_RAD:e} rad", theta_u.norm())));
+    }
+    Ok(Isometry3::from_parts(Translation3::from(*t), UnitQuaternion::from_scaled_axis(*theta_u)))
 }
+
+/// Largest rotation vector [`from_pose_error`] accepts: beyond it the angle
+/// modulo 2π has lost its precision.
+pub const MAX_ROTATION_RAD: f64 = 1e6;
 
 /// Linear saturation: scales (t, θu) by one factor so that |t| ≤ `max_step_m`
 /// and |θu| ≤ `max_step_rad`, keeping the direction of the motion.

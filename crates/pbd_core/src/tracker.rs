@@ -207,6 +207,8 @@ pub struct Tracker {
 /// The particle state of Algorithm 1: x, x̂ and v.
 #[derive(Debug, Clone)]
 struct Workspace {
+    /// The stored shape before the current call, put back if the call diverges.
+    backup: Vec<Vec3>,
     shape: Vec<Vec3>,
     predicted: Vec<Vec3>,
     velocity: Vec<Vec3>,
@@ -223,6 +225,7 @@ impl Tracker {
             rest: template.rest().to_vec(),
             params,
             work: Workspace {
+                backup: template.rest().to_vec(),
                 shape: template.rest().to_vec(),
                 predicted: vec![Vector3::zeros(); n],
                 velocity: vec![Vector3::zeros(); n],
@@ -267,7 +270,9 @@ impl Tracker {
     pub fn track(&mut self, obs: &Observations, known: &KnownPoints) -> Result<TrackOutcome> {
         self.check_sizes(obs, known)?;
         let p = self.params;
-        Ok(self.work.iterate(&self.constraints, obs, known, &p))
+        self.work.backup.copy_from_slice(&self.work.shape);
+        let outcome = self.work.iterate(&self.constraints, obs, known, &p);
+        self.work.finite_or_restore(outcome)
     }
 
     /// Standard Particle-SfT for the first frame, with no previous shape:
@@ -286,18 +291,20 @@ impl Tracker {
         params.validate()?;
         self.check_sizes(obs, known)?;
         let start = max_depth_start(&self.rest, obs, known)?;
+        self.work.backup.copy_from_slice(&self.work.shape);
         let mut best: Option<(f64, TrackOutcome, Vec<Vec3>)> = None;
         for candidate in [mirror_through_best_plane(&start), start] {
             self.work.shape.copy_from_slice(&candidate);
             let outcome = self.work.iterate(&self.init_constraints, obs, known, params);
             let cost = fit_cost(&self.work.shape, obs, &self.constraints);
+            let cost = if cost.is_finite() { cost } else { f64::INFINITY };
             if best.as_ref().is_none_or(|b| cost <= b.0) {
                 best = Some((cost, outcome, self.work.shape.clone()));
             }
         }
         let (_, outcome, shape) = best.expect("two starts were tried");
         self.work.shape.copy_from_slice(&shape);
-        Ok(outcome)
+        self.work.finite_or_restore(outcome)
     }
 
     fn check_sizes(&self, obs: &Observations, known: &KnownPoints) -> Result<()> {
@@ -311,6 +318,16 @@ impl Tracker {
 }
 
 impl Workspace {
+    /// `outcome` when the shape is finite; otherwise the previous shape is
+    /// restored and the divergence reported.
+    fn finite_or_restore(&mut self, outcome: TrackOutcome) -> Result<TrackOutcome> {
+        if self.shape.iter().all(|p| p.iter().all(|v| v.is_finite())) {
+            return Ok(outcome);
+        }
+        self.shape.copy_from_slice(&self.backup);
+        Err(Error::Diverged { iterations: outcome.iterations })
+    }
+
     /// The iteration loop of Algorithm 1, serial or on every rayon thread
     /// (see [`Constraints::is_parallel`]). Allocation-free inside the loop.
     fn iterate(

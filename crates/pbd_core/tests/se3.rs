@@ -10,7 +10,7 @@ proptest! {
     fn pose_error_inverts(t in prop::array::uniform3(-1.0f64..1.0), r in prop::array::uniform3(-1.7f64..1.7)) {
         let (t, r) = (Vec3::from(t), Vec3::from(r));
         prop_assume!(r.norm() < std::f64::consts::PI - 1e-3);
-        let (t2, r2) = pose_error(&from_pose_error(&t, &r));
+        let (t2, r2) = pose_error(&from_pose_error(&t, &r).unwrap());
         prop_assert!((t2 - t).norm() < 1e-12);
         prop_assert!((r2 - r).norm() < 1e-9);
     }

@@ -94,8 +94,8 @@ pub fn rigid_fit<'py>(
     if s.len() != t.len() {
         return Err(CoreError(Error::ShapeMismatch { what: "target points", expected: s.len(), got: t.len() }).into());
     }
-    let fit = core_rigid_fit(&s, &t)
-        .map_err(|why| CoreError(Error::DegeneratePatch { patch: 0, reason: why.describe().into() }))?;
+    let fit =
+        core_rigid_fit(&s, &t).map_err(|why| bad_input(format!("cannot fit the point sets: {}", why.describe())))?;
     Ok(pose_to_py(py, &fit))
 }
 
@@ -113,6 +113,6 @@ pub fn from_pose_error<'py>(py: Python<'py>, error: PyReadonlyArray1<'_, f64>) -
     if e.len() != 6 || e.iter().any(|v| !v.is_finite()) {
         return Err(bad_input("error must be 6 finite numbers (t [m], theta*u [rad])"));
     }
-    let t = se3::from_pose_error(&Vec3::new(e[0], e[1], e[2]), &Vec3::new(e[3], e[4], e[5]));
+    let t = se3::from_pose_error(&Vec3::new(e[0], e[1], e[2]), &Vec3::new(e[3], e[4], e[5])).map_err(CoreError)?;
     Ok(pose_to_py(py, &t))
 }

@@ -13,6 +13,7 @@ use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 
 pyo3::import_exception!(shapeservo.errors, ShapeServoError);
+pyo3::import_exception!(shapeservo.errors, TrackingDivergedError);
 
 /// Orphan-rule newtype so core errors convert into Python exceptions.
 pub struct CoreError(pub Error);
@@ -25,7 +26,10 @@ impl From<Error> for CoreError {
 
 impl From<CoreError> for PyErr {
     fn from(e: CoreError) -> Self {
-        ShapeServoError::new_err(e.0.to_string())
+        match e.0 {
+            Error::Diverged { .. } => TrackingDivergedError::new_err(e.0.to_string()),
+            other => ShapeServoError::new_err(other.to_string()),
+        }
     }
 }
 
