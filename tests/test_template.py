@@ -236,3 +236,22 @@ def test_accepts_integer_float32_and_non_contiguous_points() -> None:
     np.testing.assert_array_equal(strided.rest, wide)
     lists = Template(base.rest.tolist(), base.triangles.tolist())
     np.testing.assert_array_equal(lists.edges_a, base.edges_a)
+
+
+def test_from_photo_is_the_perception_template() -> None:
+    """Template.from_photo is the template of perception.template_from_photo (one implementation)."""
+    from shapeservo.perception import template_from_photo
+    from shapeservo.printable import MarkerSpec, default_marker_size, smallest_dictionary
+    from shapeservo.render import Renderer
+    from shapeservo.synthetic import a4_sheet, default_camera
+
+    sheet = a4_sheet()
+    spec = MarkerSpec(smallest_dictionary(sheet.n), default_marker_size(sheet), np.arange(sheet.n))
+    img = Renderer(sheet, spec, default_camera()).render(sheet.rest + np.array([0.0, 0.0, 0.55]))
+    kw = {"marker_size_m": spec.marker_size, "dictionary": spec.dictionary}
+    via_class = Template.from_photo(img, default_camera(), **kw)
+    direct = template_from_photo(img, default_camera(), **kw).template
+    assert via_class.n == sheet.n
+    np.testing.assert_array_equal(via_class.rest, direct.rest)
+    spacing = np.linalg.norm(via_class.rest[1] - via_class.rest[0])
+    assert abs(spacing - 0.297 / 9) < 1e-3  # the grid pitch, metres

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 from os import PathLike
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray, float_array, points
 from shapeservo.errors import ShapeServoError
+
+if TYPE_CHECKING:
+    from shapeservo.camera import Camera
 
 _FORMAT = "shapeservo-template-1"
 
@@ -44,6 +48,22 @@ class Template:
         self = cls.__new__(cls)
         self._core = _core.TemplateCore.grid(int(rows), int(cols), float(width), float(height), float(bending))
         return self
+
+    @classmethod
+    def from_photo(
+        cls, image: object, camera: Camera, *, marker_size_m: float, dictionary: str, bending: float = 1.0
+    ) -> Template:
+        """The rest shape of a flattened object from one photo of its ArUco markers.
+
+        Markers are detected, the sheet's plane is fitted, and the scale is set
+        by the printed marker size; particle k is the k-th detected marker in id
+        order. See :func:`shapeservo.perception.template_from_photo`, which also
+        returns the marker ids and the plane.
+        """
+        from shapeservo.perception import template_from_photo
+
+        photo = template_from_photo(image, camera, marker_size_m=marker_size_m, dictionary=dictionary, bending=bending)
+        return photo.template
 
     @classmethod
     def _from_core(cls, core: _core.TemplateCore) -> Template:
