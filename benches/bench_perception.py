@@ -62,7 +62,16 @@ def main() -> None:
         final = klt.match(img)
         t_klt.append(time.perf_counter() - t0)
     drift = np.linalg.norm(final.pixels - cam.project(shapes[-1])[final.ids], axis=1)
-    print(f"render: median {np.median(t_render) * 1e3:.1f} ms/frame")
+    smooth = Renderer(sheet, spec, cam, interpolation="smooth")
+    t_smooth = []
+    for s in shapes[:20]:
+        t0 = time.perf_counter()
+        smooth.render(s, noise_sigma=2.0, rng=rng)
+        t_smooth.append(time.perf_counter() - t0)
+    print(
+        f"render: median {np.median(t_render) * 1e3:.1f} ms/frame (linear), "
+        f"{np.median(t_smooth) * 1e3:.1f} ms/frame (smooth, thin-plate spline)"
+    )
     print(
         f"aruco: median {np.median(t_det) * 1e3:.2f} ms/frame (target <= 5), detected {seen / total:.1%} "
         f"of visible markers (>= 95 %), centre error median {np.median(err):.3f} px (<= 0.5), "

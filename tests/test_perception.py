@@ -188,7 +188,16 @@ def test_template_from_photo(sheet, spec, renderer):
     rot = u @ vt
     err = np.linalg.norm(a @ rot - b, axis=1)
     scale = s.sum() / (a**2).sum()
-    # measured: the corners of small markers come out about 0.2 px inside, so the scale is 1.5 % short
-    assert abs(scale - 1) < 0.025
-    assert np.max(np.linalg.norm(scale * a @ rot - b, axis=1)) < 1.5e-3
-    assert np.max(err) < 5e-3  # NOT the 1 mm: see the report
+    # corners from lines fitted to the marker edges: measured scale 0.9998 (cornerSubPix alone: 0.985)
+    assert abs(scale - 1) < 0.005
+    assert np.max(np.linalg.norm(scale * a @ rot - b, axis=1)) < 1.0e-3
+    assert np.max(err) < 1.0e-3  # measured: max 0.53 mm (before the edge fit: 3.8 mm)
+
+
+def test_template_from_photo_frontal_view(sheet, spec, renderer):
+    img = renderer.render(sheet.rest + np.array([0.01, 0.0, 0.5]), noise_sigma=2.0, rng=np.random.default_rng(3))
+    pt = template_from_photo(img, renderer.camera, marker_size_m=spec.marker_size, dictionary=spec.dictionary)
+    est, true = pt.template.rest[:, :2], sheet.rest[pt.marker_ids, :2]
+    a, b = est - est.mean(0), true - true.mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    assert np.max(np.linalg.norm(a @ (u @ vt) - b, axis=1)) < 1.0e-3  # measured: max 0.75 mm

@@ -51,6 +51,23 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_tracking(args: argparse.Namespace) -> int:
+    from shapeservo.evaluation import eval_tracking_matches
+
+    counts = [int(v) for v in str(args.counts).split(",") if v.strip()]
+    report = eval_tracking_matches(
+        frames=args.frames, counts=counts, draws=args.draws, seed=args.seed, max_curvature=args.curvature
+    )
+    print(report.table())
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "eval_tracking.json").write_text(json.dumps(report.to_dict(), indent=2))
+        report.plot(out / "eval_tracking.png")
+        print(f"wrote {out / 'eval_tracking.json'} and {out / 'eval_tracking.png'}")
+    return 0
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from shapeservo.scenario import load_scenario
     from shapeservo.servo import simulate
@@ -68,6 +85,7 @@ def _simulate(args: argparse.Namespace) -> int:
         out_dir=out,
         progress=not args.quiet,
         perception=args.perception,
+        detection_jitter_px=args.detection_jitter,
     )
     print(
         f"{result.scenario} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "
@@ -193,6 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="print every frame")
     p.set_defaults(run=_demo)
 
+    p = sub.add_parser(
+        "eval-tracking",
+        help="tracking RMS error and time against the number of matches on a rendered sequence (Fig. 4)",
+    )
+    p.add_argument("--frames", type=int, default=100)
+    p.add_argument("--counts", default="1,2,3,5,10,20,40,80", help="numbers of matches, comma separated")
+    p.add_argument("--draws", type=int, default=5, help="random draws of the matches per count")
+    p.add_argument("--curvature", type=float, default=8.0, help="final curvature, 1/m")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="directory: writes eval_tracking.json and eval_tracking.png")
+    p.set_defaults(run=_eval_tracking)
+
     p = sub.add_parser("simulate", help="closed-loop shape servoing of a built-in scenario or a TOML file")
     p.add_argument("scenario", help="built-in name (a4-sheet, shoe-sole, panda-sheet) or FILE.toml")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
@@ -203,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["synthetic", "images"],
         default="synthetic",
         help="synthetic: noisy projections of random particles; images: ArUco detections in rendered frames",
+    )
+    p.add_argument(
+        "--detection-jitter",
+        type=float,
+        default=None,
+        metavar="PX",
+        help="images: Gaussian noise added to the detected marker centres, px (default: the scenario's sigma_px)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_simulate)

@@ -128,3 +128,178 @@ def eval_tracking(
         ms = (time.perf_counter() - start) * 1e3
         reports.append(FrameReport(k, rmse(result.shape, truth) * 1e3, result.iterations, ms))
     return Report(reports)
+
+
+# ------------------------------------------------------------------ tracking against the number of matches (Fig. 4)
+
+DEFAULT_MATCH_COUNTS = (1, 2, 3, 5, 10, 20, 40, 80)
+
+
+@dataclass(frozen=True)
+class MatchCountRow:
+    """One number of matches: the tracking RMS error and time per frame, over every frame and draw."""
+
+    matches: int
+    used_mean: float
+    rmse_mm_mean: float
+    rmse_mm_std: float
+    rmse_mm_max: float
+    ms_mean: float
+    ms_median: float
+
+
+@dataclass(frozen=True)
+class MatchCountReport:
+    """:func:`eval_tracking_matches`: one row per number of matches, plus the sequence's detection statistics."""
+
+    rows: list[MatchCountRow]
+    frames: int
+    draws: int
+    detected_mean: float
+    detected_min: int
+    detection_error_px_median: float
+    render_ms_median: float
+    detect_ms_median: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "frames": self.frames,
+            "draws": self.draws,
+            "detected_mean": self.detected_mean,
+            "detected_min": self.detected_min,
+            "detection_error_px_median": self.detection_error_px_median,
+            "render_ms_median": self.render_ms_median,
+            "detect_ms_median": self.detect_ms_median,
+            "rows": [asdict(r) for r in self.rows],
+        }
+
+    def table(self) -> str:
+        lines = [f"{'matches':>7}  {'used':>6}  {'RMS mm':>7}  {'std':>6}  {'max':>7}  {'ms mean':>7}  {'ms med':>7}"]
+        lines += [
+            f"{r.matches:>7}  {r.used_mean:>6.1f}  {r.rmse_mm_mean:>7.3f}  {r.rmse_mm_std:>6.3f}  "
+            f"{r.rmse_mm_max:>7.3f}  {r.ms_mean:>7.3f}  {r.ms_median:>7.3f}"
+            for r in self.rows
+        ]
+        lines.append(
+            f"{self.frames} frames x {self.draws} draws; markers detected per frame: mean {self.detected_mean:.1f}, "
+            f"min {self.detected_min}; centre error median {self.detection_error_px_median:.3f} px; render "
+            f"{self.render_ms_median:.1f} ms, detection {self.detect_ms_median:.2f} ms per frame"
+        )
+        return "\n".join(lines)
+
+    def plot(self, path: str | PathLike[str]) -> Path:
+        """Two panels against the number of matches: RMS error (mm) and time per frame (ms), the paper's Fig. 4."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        m = np.array([r.used_mean for r in self.rows])
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+        err = np.array([r.rmse_mm_mean for r in self.rows])
+        std = np.array([r.rmse_mm_std for r in self.rows])
+        axes[0].errorbar(m, err, yerr=std, marker="o", capsize=3, color="tab:blue")
+        axes[0].set_xscale("log")
+        axes[0].set_xlabel("number of matches")
+        axes[0].set_ylabel("RMS error (mm)")
+        axes[0].set_title("tracking error")
+        axes[1].plot(m, [r.ms_mean for r in self.rows], marker="o", color="tab:orange", label="mean")
+        axes[1].plot(m, [r.ms_median for r in self.rows], marker="s", color="tab:green", label="median")
+        axes[1].set_xscale("log")
+        axes[1].set_xlabel("number of matches")
+        axes[1].set_ylabel("time per frame (ms)")
+        axes[1].set_title("tracking time")
+        axes[1].legend()
+        for ax in axes:
+            ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        out = Path(path)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return out
+
+
+def eval_tracking_matches(
+    *,
+    frames: int = 100,
+    counts: tuple[int, ...] | list[int] = DEFAULT_MATCH_COUNTS,
+    draws: int = 5,
+    seed: int = 0,
+    max_curvature: float = 8.0,
+    noise_sigma: float = 2.0,
+) -> MatchCountReport:
+    """Tracking accuracy and speed against the number of matches on a rendered bend sequence (Fig. 4).
+
+    The benchmark sheet of :func:`eval_tracking` (10 x 8 A4, bent from flat to ``max_curvature``) is
+    rendered with its printed markers (the two gripped patches hidden by occluders, image noise
+    ``noise_sigma`` gray levels); the markers are detected by an :class:`~shapeservo.perception.ArucoMatcher`.
+    For every count and draw the first frame is inferred from scratch from all detections, then every
+    frame is tracked (warm start) from ``count`` detections drawn at random (all of them when fewer are
+    detected) and the two gripped patches' true positions as known points.
+    """
+    from shapeservo.world import RenderedView
+
+    if frames < 2:
+        raise ShapeServoError(f"frames = {frames} must be >= 2")
+    if draws < 1:
+        raise ShapeServoError(f"draws = {draws} must be >= 1")
+    cs = sorted({int(c) for c in counts})
+    if not cs or cs[0] < 1:
+        raise ShapeServoError(f"counts = {list(counts)} must be integers >= 1")
+    seq = bend_sequence(frames=frames, max_curvature=max_curvature)
+    camera = default_camera()
+    view = RenderedView(seq.template, camera, list(seq.patches), reference_shape=seq.shapes[0], noise_sigma=noise_sigma)
+    rng = np.random.default_rng(seed)
+    dets, t_render, t_det, det_err = [], [], [], []
+    for truth in seq.shapes:
+        t0 = time.perf_counter()
+        img = view.image(truth, rng)
+        t1 = time.perf_counter()
+        res = view.matcher.match(img)
+        t_render.append((t1 - t0) * 1e3)
+        t_det.append((time.perf_counter() - t1) * 1e3)
+        dets.append((res.ids.astype(np.int64), np.asarray(res.pixels, dtype=np.float64)))
+        if res.n_seen:
+            det_err.append(np.linalg.norm(res.pixels - camera.project(truth)[res.ids], axis=1))
+    known = seq.patches.ravel()
+    rows = []
+    for c in cs:
+        rms, ms, used = [], [], []
+        for d in range(draws):
+            draw_rng = np.random.default_rng([seed, c, d])
+            tracker = ShapeTracker(seq.template, camera)
+            ids0, px0 = dets[0]
+            tracker.initialize(px0, ids0, known_ids=known, known_points=seq.shapes[0][known])
+            per = []
+            for (ids, px), truth in zip(dets, seq.shapes, strict=True):
+                k = min(c, len(ids))
+                pick = np.sort(draw_rng.choice(len(ids), size=k, replace=False))
+                start = time.perf_counter()
+                result = tracker.track(px[pick], ids[pick], known_ids=known, known_points=truth[known])
+                ms.append((time.perf_counter() - start) * 1e3)
+                per.append(rmse(result.shape, truth) * 1e3)
+                used.append(k)
+            rms.append(per)
+        r = np.asarray(rms)
+        rows.append(
+            MatchCountRow(
+                matches=c,
+                used_mean=float(np.mean(used)),
+                rmse_mm_mean=float(r.mean()),
+                rmse_mm_std=float(r.mean(axis=1).std()),
+                rmse_mm_max=float(r.max()),
+                ms_mean=float(np.mean(ms)),
+                ms_median=float(np.median(ms)),
+            )
+        )
+    n_det = [len(i) for i, _ in dets]
+    return MatchCountReport(
+        rows=rows,
+        frames=frames,
+        draws=draws,
+        detected_mean=float(np.mean(n_det)),
+        detected_min=int(np.min(n_det)),
+        detection_error_px_median=float(np.median(np.concatenate(det_err))) if det_err else float("nan"),
+        render_ms_median=float(np.median(t_render)),
+        detect_ms_median=float(np.median(t_det)),
+    )

@@ -266,6 +266,80 @@ class KltMatcher:
 # ------------------------------------------------------------------ templates from photos
 
 
+def refine_quads_by_edges(image: object, quads: np.ndarray, cells: int) -> np.ndarray:
+    """Marker corners (k, 4, 2) re-estimated as intersections of lines fitted to the markers' outer edges.
+
+    Along each side (its middle 70 %) the image is sampled across the edge, from inside the
+    black border (0.8 cell deep) to the white outside; the edge point is where the profile
+    crosses half-way between its darkest and brightest values, which a symmetric blur does not
+    move. A total-least-squares line through those points gives each side; neighbouring sides
+    intersect in the corners. Unlike corner-based refinement this does not pull the corners of
+    small, blurred markers inwards. A marker whose edges cannot be measured keeps its corners.
+
+    Args:
+        image: the frame.
+        quads: detected corners, clockwise from the marker's top-left.
+        cells: cells across a marker including its border (bits + 2).
+    """
+    gray = as_gray(image).astype(np.float32)
+    q_all = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    out = q_all.copy()
+    step = 0.2
+    for m, q in enumerate(q_all):
+        centre = q.mean(0)
+        side = float(np.mean(np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1)))
+        reach = max(1.0, 0.8 * side / cells)
+        offs = np.arange(-reach, reach + 1e-9, step)
+        lines = []
+        for i in range(4):
+            a, b = q[i], q[(i + 1) % 4]
+            length = float(np.linalg.norm(b - a))
+            if length < 3.0:
+                break
+            d = (b - a) / length
+            nrm = np.array([d[1], -d[0]])
+            if nrm @ (0.5 * (a + b) - centre) < 0:
+                nrm = -nrm  # outward
+            ts = np.linspace(0.15, 0.85, max(5, int(length)))
+            base = a + ts[:, None] * (b - a)
+            sample = base[:, None, :] + offs[None, :, None] * nrm
+            vals = cv2.remap(
+                gray,
+                np.ascontiguousarray(sample[..., 0], np.float32),
+                np.ascontiguousarray(sample[..., 1], np.float32),
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            ).astype(np.float64)
+            pts = []
+            for row, p0 in zip(vals, base, strict=True):
+                lo, hi = row.min(), row.max()
+                if hi - lo < 20.0 or row[0] > row[-1]:
+                    continue
+                above = np.flatnonzero(row >= 0.5 * (lo + hi))
+                j = int(above[0])
+                if j == 0:
+                    continue
+                f = (0.5 * (lo + hi) - row[j - 1]) / (row[j] - row[j - 1])
+                pts.append(p0 + (offs[j - 1] + f * step) * nrm)
+            if len(pts) < 3:
+                break
+            e = np.asarray(pts)
+            c = e.mean(0)
+            direction = np.linalg.svd(e - c)[2][0]
+            lines.append(np.cross([*c, 1.0], [*(c + direction), 1.0]))
+        if len(lines) != 4:
+            continue
+        corners = []
+        for i in range(4):
+            x = np.cross(lines[(i - 1) % 4], lines[i])  # side i-1 (ends at corner i) and side i (starts there)
+            if abs(x[2]) < 1e-12:
+                break
+            corners.append(x[:2] / x[2])
+        if len(corners) == 4 and np.max(np.linalg.norm(np.asarray(corners) - q, axis=1)) < 0.25 * side:
+            out[m] = corners
+    return out
+
+
 @dataclass(frozen=True)
 class PhotoTemplate:
     """A rest shape measured from one photo of the flattened object.
@@ -298,6 +372,9 @@ def template_from_photo(
     estimated (solvePnP, IPPE_SQUARE); the sheet's plane is fitted to all
     corners, the marker centres' lines of sight are intersected with it, and
     the scale is fixed so that the markers' mean side equals ``marker_size_m``.
+    The corners are those of :func:`refine_quads_by_edges` (lines fitted to the
+    markers' outer edges): corner refinement alone puts the corners of small
+    markers about 0.2 px inside, 1.5 % of scale.
     The in-plane axes follow the markers' edges (x along the top edge of the
     markers); the origin is the centroid.
     """
@@ -308,6 +385,8 @@ def template_from_photo(
     quads = matcher.last_corners
     if len(res.ids) < max(3, int(min_markers)):
         raise ShapeServoError(f"only {len(res.ids)} markers of {dictionary} found in the photo; need {min_markers}")
+    quads = refine_quads_by_edges(image, quads, int(aruco_dictionary(dictionary).markerSize) + 2)
+    centres_px = quad_centres(quads)
     s = float(marker_size_m)
     obj = np.array([[-s / 2, s / 2, 0], [s / 2, s / 2, 0], [s / 2, -s / 2, 0], [-s / 2, -s / 2, 0]])
     K = camera.K
@@ -338,7 +417,7 @@ def template_from_photo(
     sides = np.linalg.norm(np.roll(corners3, -1, axis=1) - corners3, axis=2)
     scale = s / float(np.mean(sides))
     corners3 *= scale
-    centres3 = on_plane(res.pixels) * scale
+    centres3 = on_plane(centres_px) * scale
     # in-plane frame: x along the markers' top edges (corner 0 -> 1)
     ex = (corners3[:, 1] - corners3[:, 0]).sum(0)
     ex -= normal * (ex @ normal)

@@ -48,6 +48,33 @@ def _barycentric_weights(xy: np.ndarray, rest2: np.ndarray, tri: np.ndarray) -> 
     return w
 
 
+def _tps_weights(xy: np.ndarray, rest2: np.ndarray) -> np.ndarray:
+    """(N, n) thin-plate-spline interpolation weights: the smooth surface through the particles.
+
+    Row i gives query point i as a combination of the particles that reproduces every
+    particle exactly and every affine map of the rest plane exactly (a flat sheet stays flat).
+    """
+    c = rest2.mean(0)
+    scale = float(np.max(np.ptp(rest2, axis=0))) or 1.0
+    p = (rest2 - c) / scale
+    q = (xy - c) / scale
+
+    def u(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        r2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out = 0.5 * r2 * np.log(r2)
+        return np.where(r2 > 0, out, 0.0)
+
+    n = len(p)
+    P = np.column_stack([np.ones(n), p])
+    L = np.zeros((n + 3, n + 3))
+    L[:n, :n] = u(p, p)
+    L[:n, n:] = P
+    L[n:, :n] = P.T
+    A = np.column_stack([u(q, p), np.ones(len(q)), q])  # (N, n + 3)
+    return np.linalg.solve(L.T, A.T).T[:, :n]
+
+
 def _axis(lo: float, hi: float, knots: np.ndarray, step: float) -> np.ndarray:
     """Sorted 1D samples from lo to hi including every knot, no gap above ``step``."""
     pts = np.unique(np.concatenate([[lo, hi], knots[(knots > lo) & (knots < hi)]]))
@@ -70,6 +97,9 @@ class Renderer:
             samples the pyramid level closest to the image's own resolution.
         background: gray level of the background.
         back_gray: gray level of the unprinted back side.
+        interpolation: how the sheet between the particles follows the shape: ``"linear"`` (the
+            template mesh's flat triangles, exact for the mesh) or ``"smooth"`` (a thin-plate spline
+            through the particles: no creases through the markers of a strongly bent coarse mesh).
     """
 
     def __init__(
@@ -82,6 +112,7 @@ class Renderer:
         texture_ppm: float = 8000.0,
         background: int = 70,
         back_gray: int = 180,
+        interpolation: str = "linear",
     ) -> None:
         if camera.size is None:
             raise ShapeServoError("the renderer needs the camera's image size")
@@ -99,6 +130,12 @@ class Renderer:
         ys = _axis(L.y0, L.y0 + L.height, np.unique(np.round(rest2[:, 1], 12)), step)
         gx, gy = np.meshgrid(xs, ys)
         self.grid_xy = np.column_stack([gx.ravel(), gy.ravel()])
+        if interpolation not in ("linear", "smooth"):
+            raise ShapeServoError(f"interpolation = {interpolation!r} must be 'linear' or 'smooth'")
+        self.interpolation = interpolation
+        self._dense: np.ndarray | None = None
+        if interpolation == "smooth":
+            self._dense = _tps_weights(self.grid_xy, rest2)
         weights = _barycentric_weights(self.grid_xy, rest2, template.triangles)
         # at most 3 non-zero weights per row: keep them sparse
         self._idx = np.argsort(-np.abs(weights), axis=1)[:, :3]
@@ -109,9 +146,18 @@ class Renderer:
         i01, i10, i11 = i00 + 1, i00 + nx, i00 + nx + 1
         self.faces = np.concatenate([np.column_stack([i00, i01, i11]), np.column_stack([i00, i11, i10])])
 
+    def weights(self, xy: np.ndarray) -> np.ndarray:
+        """(N, n) weights placing rest-plane points (N, 2) on a shape, by the renderer's interpolation."""
+        rest2 = self.template.rest[:, :2]
+        if self.interpolation == "smooth":
+            return _tps_weights(np.asarray(xy, dtype=np.float64), rest2)
+        return _barycentric_weights(np.asarray(xy, dtype=np.float64), rest2, self.template.triangles)
+
     def surface(self, shape: object) -> np.ndarray:
         """3D positions (N, 3) of the fine grid on a deformed shape (n, 3)."""
         s = points("shape", shape, self.template.n)
+        if self._dense is not None:
+            return self._dense @ s
         return np.einsum("nk,nkd->nd", self._w, s[self._idx])
 
     def render(
@@ -205,7 +251,7 @@ class Renderer:
         ok = np.ones(len(s), bool)
         rest2 = self.template.rest[:, :2]
         for dx, dy in ((-half, -half), (half, -half), (half, half), (-half, half)):
-            corner = _barycentric_weights(rest2 + np.array([dx, dy]), rest2, self.template.triangles) @ s
+            corner = self.weights(rest2 + np.array([dx, dy])) @ s
             cp = self.camera.project(corner)
             ok &= (cp[:, 0] >= 2) & (cp[:, 0] < w - 2) & (cp[:, 1] >= 2) & (cp[:, 1] < h - 2)
         for poly in occluders:

@@ -246,6 +246,7 @@ def simulate(
     progress: bool = False,
     setup: ServoSetup | None = None,
     perception: str = "synthetic",
+    detection_jitter_px: float | None = None,
 ) -> ServoResult:
     """Runs the closed loop; writes result.json, errors.png, shapes.png, trajectory.npz to ``out_dir`` if given.
 
@@ -255,6 +256,10 @@ def simulate(
     occluders, see :class:`~shapeservo.world.RenderedView`) and the matches are ArUco detections in it,
     ``noise.matches`` of them drawn among the detected markers; the desired and the first shape are
     inferred from ``noise.init_frames`` rendered images of the static scene (detections averaged).
+    ``detection_jitter_px`` (images only; default ``noise.sigma_px``) adds Gaussian noise to every
+    detected marker centre: the a4-sheet task needs measurement noise of about 3 px to leave the flat,
+    singular configuration (with exact matches the loop stalls about 89 mm from the goal, with
+    synthetic perception too); give 0 to use the detections as they are.
 
     An unreachable IK target stops the run (``stopped = "ik"``, ``message`` names the arm); a tracked
     shape further than ``tracker.divergence_mm`` from the truth is flagged (``tracking_diverged = True``,
@@ -307,6 +312,7 @@ def simulate(
             st.camera,
             [*st.arm_patch_ids, *(np.array(f.patch) for f in s.fixed_patches)],
             reference_shape=st.initial_shape,
+            jitter_px=s.sigma_px if detection_jitter_px is None else float(detection_jitter_px),
         )
     detected: list[int] = []
     # The desired shape: from-scratch SfT on the camera's view of the (reachable) desired configuration.

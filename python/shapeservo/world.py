@@ -170,6 +170,8 @@ class RenderedView:
         margin: how far each occluder reaches beyond its patch's particles, metres.
         noise_sigma: image noise, gray levels.
         blur_sigma: defocus blur, pixels.
+        jitter_px: standard deviation of Gaussian noise added to each detected marker centre, pixels
+            (0: the detections as they are).
     """
 
     def __init__(
@@ -182,6 +184,7 @@ class RenderedView:
         margin: float = 0.02,
         noise_sigma: float = 2.0,
         blur_sigma: float = 0.0,
+        jitter_px: float = 0.0,
     ) -> None:
         from shapeservo.perception import ArucoMatcher
         from shapeservo.printable import MarkerSpec, default_marker_size, smallest_dictionary
@@ -192,10 +195,13 @@ class RenderedView:
         if reference_shape is not None and _back_faces_camera(template, camera, reference_shape):
             printed = Template(template.rest * [1.0, -1.0, 1.0], template.triangles, bending=template.bending)
         self.mirrored = printed is not template
-        self.renderer = Renderer(printed, self.spec, camera)
+        self.renderer = Renderer(printed, self.spec, camera, interpolation="smooth")
         self.matcher = ArucoMatcher(self.spec)
         self.camera = camera
         self.noise_sigma, self.blur_sigma = float(noise_sigma), float(blur_sigma)
+        if not (np.isfinite(jitter_px) and jitter_px >= 0):
+            raise ShapeServoError(f"jitter_px = {jitter_px} must be >= 0")
+        self.jitter_px = float(jitter_px)
         rest = template.rest
         self._patches: list[tuple[np.ndarray, np.ndarray]] = []
         for ids in patches:
@@ -235,9 +241,12 @@ class RenderedView:
         )
 
     def detect(self, shape: FloatArray, rng: np.random.Generator) -> Observation:
-        """Every marker detected in one rendered frame of ``shape``."""
+        """Every marker detected in one rendered frame of ``shape`` (centres jittered by ``jitter_px``)."""
         res = self.matcher.match(self.image(shape, rng))
-        return Observation(np.ascontiguousarray(res.pixels, dtype=np.float64), res.ids.astype(np.int64))
+        px = np.asarray(res.pixels, dtype=np.float64)
+        if self.jitter_px > 0 and len(px):
+            px = px + rng.normal(0.0, self.jitter_px, px.shape)
+        return Observation(np.ascontiguousarray(px), res.ids.astype(np.int64))
 
     def observe(self, rng: np.random.Generator, shape: FloatArray, count: int) -> tuple[Observation, int]:
         """``count`` matches drawn among the detected markers (all if fewer), and how many were detected."""
@@ -266,7 +275,8 @@ def _back_faces_camera(template: Template, camera: Camera, shape: FloatArray) ->
     p = camera.project(np.asarray(shape, dtype=np.float64))[tri]
 
     def area(q: np.ndarray) -> np.ndarray:
-        return (q[:, 1, 0] - q[:, 0, 0]) * (q[:, 2, 1] - q[:, 0, 1]) - (q[:, 1, 1] - q[:, 0, 1]) * (q[:, 2, 0] - q[:, 0, 0])
+        d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
+        return d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
 
     return bool(np.sum(np.sign(area(r)) != np.sign(area(p))) > len(tri) / 2)
 
