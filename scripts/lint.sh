@@ -5,3 +5,5 @@ cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
 ruff check python tests benches
+mypy python/shapeservo
+python -m mypy.stubtest shapeservo._core

@@ -1,7 +1,22 @@
 """Type stubs of the compiled core (crates/py_shapeservo)."""
 
+from typing import final
+
 import numpy as np
 from numpy.typing import NDArray
+from typing_extensions import Self
+
+__all__ = [
+    "DEFAULT_INIT_BENDING",
+    "PARALLEL_THRESHOLD",
+    "ControllerCore",
+    "TemplateCore",
+    "TrackerCore",
+    "__version__",
+    "from_pose_error",
+    "pose_error",
+    "rigid_fit",
+]
 
 __version__: str
 DEFAULT_INIT_BENDING: float
@@ -10,8 +25,10 @@ PARALLEL_THRESHOLD: int
 _F = NDArray[np.float64]
 _I = NDArray[np.int64]
 
+# The pyo3 classes construct in `__new__` (no `__init__`) and cannot be subclassed, hence `@final`.
+@final
 class TemplateCore:
-    def __init__(self, rest: _F, triangles: _I | None, bending: float) -> None: ...
+    def __new__(cls, rest: _F, triangles: _I | None, bending: float) -> Self: ...
     @staticmethod
     def grid(rows: int, cols: int, width: float, height: float, bending: float) -> TemplateCore: ...
     @property
@@ -28,9 +45,10 @@ class TemplateCore:
     def n_groups(self) -> int: ...
     def constraint_arrays(self) -> tuple[_I, list[float], list[float], list[int]]: ...
 
+@final
 class TrackerCore:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         template: TemplateCore,
         *,
         max_iters: int,
@@ -38,7 +56,7 @@ class TrackerCore:
         eps: float,
         damping: float,
         init_bending: float,
-    ) -> None: ...
+    ) -> Self: ...
     def track(self, ids: _I, rays: _F, known_ids: _I, known_points: _F) -> tuple[_F, int, float, bool, bool]: ...
     def infer(
         self, ids: _I, rays: _F, known_ids: _I, known_points: _F, *, max_iters: int, eps: float
@@ -47,9 +65,10 @@ class TrackerCore:
     @property
     def shape(self) -> _F: ...
 
+@final
 class ControllerCore:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         template: TemplateCore,
         patch_ids: list[_I],
         patch_points: list[_F],
@@ -59,7 +78,7 @@ class ControllerCore:
         eps_c: float,
         max_step_m: float,
         max_step_rad: float,
-    ) -> None: ...
+    ) -> Self: ...
     def step(self, tracked: _F, desired: _F, camera_from_ee: _F) -> tuple[_F, _F, _F, _F, bool]: ...
 
 def rigid_fit(source: _F, target: _F) -> _F: ...

@@ -169,7 +169,8 @@ class Board:
         ch_corners, ch_ids, _, _ = det.detectBoard(gray)
         if ch_ids is None or len(ch_ids) < 6:
             return None
-        obj, img = board.matchImagePoints(ch_corners, ch_ids)
+        # cv2 stub types detectedCorners as Sequence[MatLike]; for a CharucoBoard it is one Mat of corners
+        obj, img = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
         return np.asarray(obj, np.float64).reshape(-1, 3), np.asarray(img, np.float64).reshape(-1, 2)
 
 
@@ -193,6 +194,7 @@ def calibrate(images: Sequence[object], board: Board, *, names: Sequence[str] | 
     obj_pts, img_pts, used, rejected = [], [], [], []
     size: tuple[int, int] | None = None
     for name, item in zip(names, images, strict=True):
+        img: object
         if isinstance(item, (str, Path)):
             img = cv2.imread(str(item), cv2.IMREAD_GRAYSCALE)
             if img is None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import cv2
 import numpy as np
 
@@ -27,7 +29,7 @@ class Camera:
         if not np.allclose(k[2], [0.0, 0.0, 1.0]) or k[1, 0] != 0:
             raise ShapeServoError(f"K must be upper triangular with last row [0, 0, 1], got {k.tolist()}")
         self.K: FloatArray = k
-        self.K_inv: FloatArray = np.linalg.inv(k)
+        self.K_inv: FloatArray = cast(FloatArray, np.linalg.inv(k))
         self.dist: FloatArray | None = None
         if dist is not None:
             d = float_array("dist", np.ravel(np.asarray(dist)), (None,))

@@ -161,9 +161,10 @@ def _track(args: argparse.Namespace) -> int:
                 known_points = np.asarray(data["points"], dtype=np.float64)
         except (OSError, ValueError, KeyError) as exc:
             raise ShapeServoError(f"cannot read patches file {args.patches} (NPZ with ids, points): {exc}") from exc
-    matcher: ArucoMatcher | KltMatcher = ArucoMatcher(spec)
+    aruco = ArucoMatcher(spec)
+    matcher: ArucoMatcher | KltMatcher = aruco
     if args.matcher == "klt":
-        matcher = KltMatcher(matcher, redetect_every=args.redetect_every)
+        matcher = KltMatcher(aruco, redetect_every=args.redetect_every)
     frames = open_source(args.source)
     run = track_frames(
         frames,

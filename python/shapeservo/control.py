@@ -113,6 +113,8 @@ class ShapeController:
 
 
 def _as_patch(index: int, patch: Patch | tuple[object, object], n: int) -> Patch:
+    ids: object
+    pts: object
     if isinstance(patch, Patch):
         ids, pts = patch.ids, patch.points_ee
     else:

@@ -10,7 +10,9 @@ diagonals of the four sub-pixel refined corners).
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -19,6 +21,9 @@ from shapeservo.camera import Camera
 from shapeservo.errors import ShapeServoError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
 from shapeservo.template import Template
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike
 
 log = logging.getLogger("shapeservo.perception")
 
@@ -152,7 +157,9 @@ class ArucoMatcher:
         mids = np.asarray(marker_ids, np.int64).reshape(-1)
         flat = np.ascontiguousarray(np.asarray(corners, np.float32).reshape(-1, 1, 2))
         if self.refine_win > 0:
-            flat = cv2.cornerSubPix(gray, flat, (self.refine_win, self.refine_win), (-1, -1), self.criteria)
+            flat = np.asarray(
+                cv2.cornerSubPix(gray, flat, (self.refine_win, self.refine_win), (-1, -1), self.criteria), np.float32
+            )
         quads = flat.reshape(-1, 4, 2).astype(np.float64)
         pid = self.lut[mids]
         unknown = pid < 0
@@ -439,7 +446,7 @@ def template_from_photo(
 _IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
 
-def open_source(source: str | int):  # type: ignore[no-untyped-def]
+def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
     """Iterator of (name, frame or None) over a video file, a folder of images or a camera index.
 
     ShapeServoError when the source cannot be opened; a frame that cannot be read
@@ -474,7 +481,9 @@ def open_source(source: str | int):  # type: ignore[no-untyped-def]
     return _video_frames(cap, path.name, first)
 
 
-def _video_frames(cap: cv2.VideoCapture, name: str, first: np.ndarray | None = None):  # type: ignore[no-untyped-def]
+def _video_frames(
+    cap: cv2.VideoCapture, name: str, first: MatLike | None = None
+) -> Iterator[tuple[str, MatLike | None]]:
     i = 0
     if first is not None:
         yield f"{name}#{i}", first
@@ -549,7 +558,7 @@ def track_frames(
     fps: float = 30.0,
     progress: bool = False,
     total: int | None = None,
-    tracker_kwargs: dict[str, object] | None = None,
+    tracker_kwargs: dict[str, Any] | None = None,
 ) -> TrackRun:
     """Matches and tracks every frame: from scratch until a frame has >= 3 particles, warm-started after.
 
@@ -559,7 +568,13 @@ def track_frames(
     from shapeservo.tracker import ShapeTracker
 
     tracker = ShapeTracker(template, camera, **(tracker_kwargs or {}))
-    shapes, n_seen, oks, flags, names, residual, iters = [], [], [], [], [], [], []
+    shapes: list[np.ndarray] = []
+    n_seen: list[int] = []
+    oks: list[bool] = []
+    flags: list[str] = []
+    names: list[str] = []
+    residual: list[float] = []
+    iters: list[int] = []
     current: np.ndarray | None = None
     writer = None
     it = frames
@@ -606,7 +621,7 @@ def track_frames(
                 img = draw_overlay(frame, camera, template, current, match)
                 if writer is None:
                     writer = cv2.VideoWriter(
-                        str(overlay), cv2.VideoWriter_fourcc(*"mp4v"), fps, (img.shape[1], img.shape[0])
+                        str(overlay), cv2.VideoWriter.fourcc(*"mp4v"), fps, (img.shape[1], img.shape[0])
                     )
                     if not writer.isOpened():
                         raise ShapeServoError(f"cannot write overlay video {overlay}")

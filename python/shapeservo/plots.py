@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -11,7 +11,7 @@ if TYPE_CHECKING:
     from shapeservo.servo import ServoResult, ServoSetup
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt() -> Any:  # the matplotlib.pyplot module, imported on first use
     import matplotlib
 
     matplotlib.use("Agg")

@@ -22,12 +22,14 @@ in a configuration are found by IK from ``q_seed``.
 
 from __future__ import annotations
 
+import builtins
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast, overload
 
 import numpy as np
 import pinocchio as pin
@@ -163,7 +165,7 @@ class Scenario:
 
     @property
     def camera_from_world(self) -> FloatArray:
-        return np.linalg.inv(self.world_from_camera)
+        return cast(FloatArray, np.linalg.inv(self.world_from_camera))
 
 
 # ---------------------------------------------------------------------------------------------- loading
@@ -266,13 +268,18 @@ class _Table:
             raise ShapeServoError(f"{self.key(k)} = {v!r} is out of range: >= {lo}")
         return int(v)
 
-    def str(self, k: str, default: Any = ...) -> str:
+    # `int` and `str` are methods of this class from here on: annotations below spell the builtins out.
+    def str(self, k: builtins.str, default: Any = ...) -> builtins.str:
         v = self.raw(k, default)
         if not isinstance(v, str):
             raise ShapeServoError(f"{self.key(k)} = {v!r} must be a string")
         return v
 
-    def vec(self, k: str, n: int | None, default: Any = ...) -> tuple[float, ...]:
+    @overload
+    def vec(self, k: builtins.str, n: builtins.int | None, default: None) -> tuple[float, ...] | None: ...
+    @overload
+    def vec(self, k: builtins.str, n: builtins.int | None, default: Sequence[float] = ...) -> tuple[float, ...]: ...
+    def vec(self, k: builtins.str, n: builtins.int | None, default: Any = ...) -> tuple[float, ...] | None:
         v = self.raw(k, default)
         if v is None:
             return v
@@ -282,7 +289,7 @@ class _Table:
             raise ShapeServoError(f"{self.key(k)} = {v!r} must be {want}")
         return tuple(float(x) for x in v)
 
-    def sub(self, k: str, default: Any = ...) -> _Table:
+    def sub(self, k: builtins.str, default: Any = ...) -> _Table:
         v = self.raw(k, {} if default is ... else default)
         if default is ... and k not in self.data:
             raise ShapeServoError(f"missing table [{self.key(k)}]")
@@ -382,7 +389,8 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         if not isinstance(pts, list) or len(pts) < 3:
             raise ShapeServoError(f"template.points = {pts!r} must be a list of at least 3 [x, y, z]")
         ptab = _Table({f"[{i}]": p for i, p in enumerate(pts)}, "template.points")
-        points = tuple(ptab.vec(f"[{i}]", 3) for i in range(len(pts)))  # type: ignore[misc]
+        # vec(..., 3) checks that each point has exactly 3 coordinates
+        points = cast("tuple[tuple[float, float, float], ...]", tuple(ptab.vec(f"[{i}]", 3) for i in range(len(pts))))
         tri = tt.raw("triangles", None)
         triangles = None
         if tri is not None:
@@ -395,7 +403,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         tmpl = TemplateSpec(
             "points",
             points=points,
-            triangles=triangles,  # type: ignore[arg-type]
+            triangles=triangles,
             true_bending=true_b,
             model_bending=model_b,
         )
@@ -476,9 +484,11 @@ def parse_scenario(data: dict[str, Any], *, source: str = "") -> Scenario:
         pt.done()
         configs[which] = ConfigSpec(poses, cfg.num("curvature", 0.0))
         cfg.done()
-    for f in fixed:
-        if np.abs(configs["initial"].patches[f.name] - configs["desired"].patches[f.name]).max() > 1e-9:
-            raise ShapeServoError(f"desired.patches.{f.name}: a world-fixed patch cannot move from its initial pose")
+    for fp_spec in fixed:
+        if np.abs(configs["initial"].patches[fp_spec.name] - configs["desired"].patches[fp_spec.name]).max() > 1e-9:
+            raise ShapeServoError(
+                f"desired.patches.{fp_spec.name}: a world-fixed patch cannot move from its initial pose"
+            )
 
     c = top.sub("control", {})
     control = ControlSpec(

@@ -108,8 +108,8 @@ def _config_shape(
     rest = template.rest
     c_from_w = s.camera_from_world
     ids_list, pts_list = [], []
-    for name, ids in [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]:
-        idx = np.array(ids, dtype=np.int64)
+    for name, patch in [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]:
+        idx = np.array(patch, dtype=np.int64)
         local = rest[idx] - rest[idx].mean(axis=0)
         t = c_from_w @ cfg.patches[name]
         ids_list.append(idx)

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray, float_array, id_array, points
@@ -152,7 +154,9 @@ class ShapeTracker:
     ) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
         n = self.template.n
         vis = id_array("ids", ids, n)
-        px = float_array("pixels", np.empty((0, 2)) if vis.size == 0 and np.size(pixels) == 0 else pixels, (None, 2))
+        px = float_array(
+            "pixels", np.empty((0, 2)) if vis.size == 0 and np.size(cast(ArrayLike, pixels)) == 0 else pixels, (None, 2)
+        )
         if len(px) != len(vis):
             raise ShapeServoError(f"pixels and ids differ in length: {len(px)} pixels, {len(vis)} ids")
         if (known_ids is None) != (known_points is None):
