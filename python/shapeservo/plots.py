@@ -55,7 +55,7 @@ def plot_shapes(result: ServoResult, setup: ServoSetup, path: str | Path) -> Pat
 
     last = len(true) - 1
     picks = sorted({0, last // 3, (2 * last) // 3, last})
-    fig = plt.figure(figsize=(4 * len(picks), 4))
+    fig = plt.figure(figsize=(4 * len(picks), 4.6))
     d = world(desired)
     allp = np.concatenate([world(true[i]) for i in picks] + [d])
     lo, hi = allp.min(axis=0), allp.max(axis=0)
@@ -79,9 +79,22 @@ def plot_shapes(result: ServoResult, setup: ServoSetup, path: str | Path) -> Pat
         ax.set_ylim(c[1] - r, c[1] + r)
         ax.set_zlim(c[2] - r, c[2] + r)
         err = float(np.linalg.norm(true[i] - desired, axis=1).max() * 1000)
-        ax.set_title(f"iteration {i}: {err:.1f} mm")
+        ax.set_title(f"iteration {i}: max error {err:.1f} mm", pad=0)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
         ax.view_init(elev=20, azim=-70)
-    fig.tight_layout()
+    from matplotlib.patches import Patch as Swatch
+
+    handles = [
+        Swatch(color="tab:blue", alpha=0.6, label="true current shape"),
+        Swatch(color="tab:red", alpha=0.35, label="true desired shape"),
+    ]
+    fig.legend(handles=handles, loc="upper center", ncol=2, frameon=False)
+    fig.suptitle(
+        f"{result.scenario} (seed {result.seed}), world frame; gripped particles in black", y=0.995, x=0.02, ha="left"
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return Path(path)
