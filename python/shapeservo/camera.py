@@ -78,6 +78,14 @@ class Camera:
         und = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.dist)
         return und.reshape(-1, 2).astype(np.float64)
 
+    def homogeneous(self, pixels: FloatArray) -> FloatArray:
+        """Lines of sight (N, 3) through already validated float64 pixels (N, 2), not normalised:
+        K⁻¹ [u, v, 1]ᵀ (undistorted first when the camera has distortion). The tracker's fast path."""
+        if self.dist is None:
+            return pixels @ self.K_inv[:, :2].T + self.K_inv[:, 2]
+        xy = self.normalized(pixels)
+        return np.column_stack([xy, np.ones(len(xy))])
+
     def rays(self, pixels: object) -> FloatArray:
         """Unit lines of sight (N, 3) in the camera frame through pixels (N, 2)."""
         xy = self.normalized(pixels)

@@ -99,7 +99,7 @@ class Template:
     @property
     def n(self) -> int:
         """Number of particles."""
-        return len(self.rest)
+        return len(self._core)
 
     def __len__(self) -> int:
         return self.n

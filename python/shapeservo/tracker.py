@@ -153,7 +153,7 @@ class ShapeTracker:
         self, pixels: object, ids: object, known_ids: object | None, known_points: object | None
     ) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
         n = self.template.n
-        vis = id_array("ids", ids, n)
+        vis = id_array("ids", ids, n, unique=False)  # the core refuses repeated ids
         px = float_array(
             "pixels", np.empty((0, 2)) if vis.size == 0 and np.size(cast(ArrayLike, pixels)) == 0 else pixels, (None, 2)
         )
@@ -161,9 +161,9 @@ class ShapeTracker:
             raise ShapeServoError(f"pixels and ids differ in length: {len(px)} pixels, {len(vis)} ids")
         if (known_ids is None) != (known_points is None):
             raise ShapeServoError("known_ids and known_points must be given together")
-        kid = id_array("known_ids", [] if known_ids is None else known_ids, n)
+        kid = id_array("known_ids", [] if known_ids is None else known_ids, n, unique=False)
         kpt = points("known_points", np.empty((0, 3)) if known_points is None else known_points)
         if len(kid) != len(kpt):
             raise ShapeServoError(f"known_ids and known_points differ in length: {len(kid)} ids, {len(kpt)} points")
-        rays = self.camera.rays(px) if len(px) else np.empty((0, 3))
+        rays = self.camera.homogeneous(px) if len(px) else np.empty((0, 3))  # the core normalises
         return vis, rays, kid, kpt

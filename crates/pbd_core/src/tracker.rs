@@ -68,14 +68,16 @@ impl Observations {
         check_finite("lines of sight", rays.iter().flat_map(|r| r.iter().copied()))?;
         let mut unit = Vec::with_capacity(rays.len());
         for (index, r) in rays.iter().enumerate() {
-            let norm = r.norm();
-            if norm < 1e-12 {
+            // Scaled by the largest component first, so that huge (finite) directions do not overflow.
+            let largest = r.amax();
+            if largest < f64::MIN_POSITIVE {
                 return Err(Error::BadRay { index, reason: "zero-length direction" });
             }
             if r.z <= 0.0 {
                 return Err(Error::BadRay { index, reason: "points behind the camera (z <= 0)" });
             }
-            unit.push(r / norm);
+            let scaled = r / largest;
+            unit.push(scaled / scaled.norm());
         }
         Ok(Self { ids, rays: unit })
     }
@@ -114,7 +116,7 @@ impl KnownPoints {
         if ids.len() != points.len() {
             return Err(Error::ShapeMismatch { what: "known points", expected: ids.len(), got: points.len() });
         }
-        check_ids("known ids", &ids, n_particles)?;
+        check_ids("known_ids", &ids, n_particles)?;
         check_finite("known points", points.iter().flat_map(|p| p.iter().copied()))?;
         Ok(Self { ids, points })
     }

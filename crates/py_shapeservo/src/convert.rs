@@ -69,7 +69,7 @@ pub fn ids(a: &PyReadonlyArray1<'_, i64>, what: &str, n: usize) -> PyResult<Vec<
 fn leak(what: &str) -> &'static str {
     match what {
         "visible ids" => "visible ids",
-        "known ids" => "known ids",
+        "known ids" => "known_ids",
         "patch ids" => "patch ids",
         _ => "ids",
     }

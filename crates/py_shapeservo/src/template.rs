@@ -63,6 +63,11 @@ impl TemplateCore {
         index_rows(py, self.inner.edges_b())
     }
 
+    /// Number of particles.
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
     /// β.
     #[getter]
     fn bending(&self) -> f64 {
