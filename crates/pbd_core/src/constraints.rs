@@ -23,8 +23,11 @@ pub const ALPHA: f64 = 0.5;
 /// constraints are projected on every rayon thread (one chunk of each group
 /// per thread, a spin barrier between groups); smaller ones run serially, so
 /// a 64-particle sheet (about 25 constraints a group) never pays thread costs.
-/// Measured with `cargo bench -p pbd_core --bench tracker -- big` and
-/// `--bench kernels -- threshold` on a 2-core machine (benches/README.md).
+/// Measured on a 2-core machine (benches/README.md): starting the threads
+/// costs about 70 µs per call, so one pass alone gains only beyond about
+/// 3,000 constraints per group (`--bench kernels -- threshold`), while the
+/// tracking loop, which enters the threads once for all its iterations,
+/// gains from about 1,000 (`--bench tracker -- big`: 1.7x at 4,500).
 pub const PARALLEL_THRESHOLD: usize = 1024;
 
 /// All distance constraints of a template, coloured.
@@ -133,25 +136,40 @@ impl Constraints {
     /// One pass of eq. (2) over every constraint, group by group; on every
     /// rayon thread when [`Self::is_parallel`], else serially.
     pub fn project(&self, x: &mut [Vec3]) {
-        self.project_with_threshold(x, PARALLEL_THRESHOLD);
+        self.project_passes(x, 1, PARALLEL_THRESHOLD);
     }
 
-    /// [`Self::project`] with an explicit threshold on the mean group size
-    /// (`usize::MAX`: serial). Serial and parallel passes give the same result
-    /// bit for bit, since a group's constraints touch disjoint particles.
-    pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
+    /// `passes` passes of [`Self::project`], entering the threads once for all
+    /// of them (starting them costs about 70 µs on a 2-core machine, so a
+    /// single threaded pass only pays off beyond about 3,000 constraints per
+    /// group, several passes much earlier). `threshold` bounds the mean group
+    /// size as in [`Self::is_parallel_with`] (`usize::MAX`: serial). Serial and
+    /// threaded passes give the same result bit for bit, since a group's
+    /// constraints touch disjoint particles.
+    pub fn project_passes(&self, x: &mut [Vec3], passes: usize, threshold: usize) {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
         let ptr = SharedParticles::new(x);
-        if self.is_parallel_with(threshold) {
+        if passes > 0 && self.is_parallel_with(threshold) {
             // SAFETY: every thread projects its own chunk of one group at a
             // time (vertex-disjoint), with a barrier between groups.
-            parallel::broadcast(|thread, barrier| unsafe { self.project_chunks(ptr, thread, barrier) });
+            parallel::broadcast(|thread, barrier| {
+                for _ in 0..passes {
+                    unsafe { self.project_chunks(ptr, thread, barrier) };
+                }
+            });
         } else {
-            for g in 0..self.groups.len() {
-                // SAFETY: indices < n_particles (checked at construction) and x has that length.
-                unsafe { self.project_range(ptr, g, self.groups[g].clone()) };
+            for _ in 0..passes {
+                for g in 0..self.groups.len() {
+                    // SAFETY: indices < n_particles (checked at construction) and x has that length.
+                    unsafe { self.project_range(ptr, g, self.groups[g].clone()) };
+                }
             }
         }
+    }
+
+    /// One pass with an explicit threshold ([`Self::project_passes`] with 1 pass).
+    pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
+        self.project_passes(x, 1, threshold);
     }
 
     /// One pass in which thread `thread` of `barrier.threads()` projects its

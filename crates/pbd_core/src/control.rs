@@ -3,7 +3,7 @@
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::constraints::Constraints;
+use crate::constraints::{Constraints, PARALLEL_THRESHOLD};
 use crate::error::{check_finite, check_ids, Error, Result};
 use crate::procrustes::{check_spans_plane, rigid_fit};
 use crate::se3::{from_pose_error, pose_error, saturate};
@@ -150,9 +150,8 @@ impl ShapeController {
         for ((p, a), b) in self.predicted.iter_mut().zip(tracked).zip(desired) {
             *p = a + (b - a) * self.params.lam; // l.2
         }
-        for _ in 0..self.params.solver_iters {
-            self.constraints.project(&mut self.predicted); // l.4
-        }
+        // l.3-5: solverIters passes, threads entered once for all of them
+        self.constraints.project_passes(&mut self.predicted, self.params.solver_iters, PARALLEL_THRESHOLD);
         Ok(false)
     }
 
