@@ -2,8 +2,8 @@
 //!
 //! * `projection`: one full pass over every constraint of a grid template
 //!   (10 x 8 = 80 particles, 660 constraints; 100 x 100 = 10,000 particles,
-//!   107,414 constraints; 24 colour groups each), serially
-//!   (`project_with_threshold(usize::MAX)`) and, at 10,000 particles, with the
+//!   107,414 constraints; 24 colour groups each) of packed particles, serially
+//!   (`project_packed(x, 1, usize::MAX)`) and, at 10,000 particles, with the
 //!   default threshold (every rayon thread, spin barrier between groups). The
 //!   throughput is in constraints per second: ns per projection = 1e9 / thrpt.
 //! * `threshold`: one pass serial vs threaded for grids of 400 to 16,384
@@ -17,6 +17,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use pbd_core::packed::{pack, Packed};
 use pbd_core::{Constraints, Template, Vec3};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 
@@ -26,15 +27,20 @@ fn grid(rows: usize, cols: usize) -> Template {
 }
 
 /// The rest shape moved 0.5 m in front of the camera and jittered by up to
-/// `amp` metres per coordinate, so that every constraint is violated.
-fn jittered(rest: &[Vec3], amp: f64, rng: &mut StdRng) -> Vec<Vec3> {
-    rest.iter()
+/// `amp` metres per coordinate, so that every constraint is violated; packed
+/// as the solver stores particles.
+fn jittered(rest: &[Vec3], amp: f64, rng: &mut StdRng) -> Vec<Packed> {
+    let x: Vec<Vec3> = rest
+        .iter()
         .map(|p| {
             let noise =
                 Vec3::new(rng.random_range(-amp..amp), rng.random_range(-amp..amp), rng.random_range(-amp..amp));
             p + noise + Vec3::new(0.0, 0.0, 0.5)
         })
-        .collect()
+        .collect();
+    let mut packed = vec![Packed::default(); x.len()];
+    pack(&x, &mut packed);
+    packed
 }
 
 fn projection(crit: &mut Criterion) {
@@ -48,11 +54,11 @@ fn projection(crit: &mut Criterion) {
         let n = t.len();
         group.throughput(Throughput::Elements(c.len() as u64));
         group.bench_function(BenchmarkId::new("serial", n), |b| {
-            b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
+            b.iter(|| c.project_packed(black_box(&mut x), 1, usize::MAX));
         });
         if c.is_parallel() {
             group.bench_function(BenchmarkId::new("threaded", n), |b| {
-                b.iter(|| c.project(black_box(&mut x)));
+                b.iter(|| c.project_packed(black_box(&mut x), 1, pbd_core::constraints::PARALLEL_THRESHOLD));
             });
         }
     }
@@ -70,10 +76,10 @@ fn threshold(crit: &mut Criterion) {
         let mean_group = c.len() / c.groups().len();
         group.throughput(Throughput::Elements(c.len() as u64));
         group.bench_function(BenchmarkId::new("serial", mean_group), |b| {
-            b.iter(|| c.project_with_threshold(black_box(&mut x), usize::MAX));
+            b.iter(|| c.project_packed(black_box(&mut x), 1, usize::MAX));
         });
         group.bench_function(BenchmarkId::new("threaded", mean_group), |b| {
-            b.iter(|| c.project_with_threshold(black_box(&mut x), 0));
+            b.iter(|| c.project_packed(black_box(&mut x), 1, 0));
         });
     }
     group.finish();

@@ -10,11 +10,9 @@
 
 use std::ops::Range;
 
+use crate::packed::{self, pack, unpack, Packed};
 use crate::parallel::{self, SharedParticles, SpinBarrier};
 use crate::template::{Template, Vec3};
-
-/// Constraints of one group projected together by the kernel (even).
-const BATCH: usize = 4;
 
 /// α of eq. (2): equal masses.
 pub const ALPHA: f64 = 0.5;
@@ -139,14 +137,31 @@ impl Constraints {
         self.project_passes(x, 1, PARALLEL_THRESHOLD);
     }
 
-    /// `passes` passes of [`Self::project`], entering the threads once for all
-    /// of them (starting them costs about 70 µs on a 2-core machine, so a
-    /// single threaded pass only pays off beyond about 3,000 constraints per
-    /// group, several passes much earlier). `threshold` bounds the mean group
-    /// size as in [`Self::is_parallel_with`] (`usize::MAX`: serial). Serial and
-    /// threaded passes give the same result bit for bit, since a group's
-    /// constraints touch disjoint particles.
+    /// One pass with an explicit threshold ([`Self::project_passes`] with 1 pass).
+    pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
+        self.project_passes(x, 1, threshold);
+    }
+
+    /// `passes` passes on plain positions: packs them, runs
+    /// [`Self::project_packed`] and unpacks (two copies and one allocation
+    /// per call; loops keep a [`Packed`] workspace instead).
     pub fn project_passes(&self, x: &mut [Vec3], passes: usize, threshold: usize) {
+        assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
+        let mut packed = vec![Packed::default(); x.len()];
+        pack(x, &mut packed);
+        self.project_packed(&mut packed, passes, threshold);
+        unpack(&packed, x);
+    }
+
+    /// `passes` passes of eq. (2) over every constraint, group by group,
+    /// entering the threads once for all of them (starting them costs about
+    /// 70 µs on a 2-core machine, so a single threaded pass only pays off
+    /// beyond about 3,000 constraints per group, several passes much
+    /// earlier). `threshold` bounds the mean group size as in
+    /// [`Self::is_parallel_with`] (`usize::MAX`: serial). Serial and threaded
+    /// passes give the same result bit for bit, since a group's constraints
+    /// touch disjoint particles. Allocation-free.
+    pub fn project_packed(&self, x: &mut [Packed], passes: usize, threshold: usize) {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
         let ptr = SharedParticles::new(x);
         if passes > 0 && self.is_parallel_with(threshold) {
@@ -167,11 +182,6 @@ impl Constraints {
         }
     }
 
-    /// One pass with an explicit threshold ([`Self::project_passes`] with 1 pass).
-    pub fn project_with_threshold(&self, x: &mut [Vec3], threshold: usize) {
-        self.project_passes(x, 1, threshold);
-    }
-
     /// One pass in which thread `thread` of `barrier.threads()` projects its
     /// chunk of every group, waiting at the barrier after each group.
     ///
@@ -179,7 +189,7 @@ impl Constraints {
     /// `x` points to `n_particles` particles; every thread of the barrier
     /// calls this with the same `x` and its own index, and nothing else
     /// touches the particles meanwhile.
-    pub(crate) unsafe fn project_chunks(&self, x: SharedParticles, thread: usize, barrier: &SpinBarrier) {
+    pub(crate) unsafe fn project_chunks(&self, x: SharedParticles<Packed>, thread: usize, barrier: &SpinBarrier) {
         for (g, group) in self.groups.iter().enumerate() {
             let chunk = parallel::chunk(group.clone(), thread, barrier.threads());
             // SAFETY: chunks of one group are disjoint and vertex-disjoint.
@@ -194,19 +204,9 @@ impl Constraints {
     /// `x` must point to `n_particles` particles, and no other thread may
     /// access the particles of these constraints meanwhile.
     #[inline]
-    unsafe fn project_range(&self, x: SharedParticles, g: usize, range: Range<usize>) {
-        let gain = self.group_gain[g];
-        let (pairs, rest) = (&self.pairs[range.clone()], &self.rest_m[range]);
-        let (pairs_n, tail) = pairs.as_chunks::<BATCH>();
-        let (rest_n, rest_tail) = rest.as_chunks::<BATCH>();
-        for (p, l) in pairs_n.iter().zip(rest_n) {
-            // SAFETY: guaranteed by the caller; the particles of a batch of one group are distinct.
-            unsafe { project_batch(x, p, l, gain) };
-        }
-        for (&[i, j], &l) in tail.iter().zip(rest_tail) {
-            // SAFETY: guaranteed by the caller; indices were validated at construction, i != j.
-            unsafe { project_pair(x.get(i as usize), x.get(j as usize), l, gain) };
-        }
+    unsafe fn project_range(&self, x: SharedParticles<Packed>, g: usize, range: Range<usize>) {
+        // SAFETY: forwarded; indices were validated at construction.
+        unsafe { packed::project_range(x.ptr(), &self.pairs[range.clone()], &self.rest_m[range], self.group_gain[g]) };
     }
 
     /// Root mean square of (|x_i - x_j| - l_ij) over all constraints.
@@ -221,94 +221,6 @@ impl Constraints {
             })
             .sum();
         (sum / self.len() as f64).sqrt()
-    }
-}
-
-/// Eq. (2) on one pair: Δx_i = -s α (|d| - l) d/|d|, Δx_j = -Δx_i, with
-/// d = x_i - x_j and `gain` = s α. Same operations, in the same order, as the
-/// scalar form (|d|² = (d_x² + d_y²) + d_z²), so results are identical; on
-/// x86-64 (x, y) travel as one SSE2 register, which halves the loads and
-/// stores that bound this kernel.
-#[inline(always)]
-fn project_pair(pi: &mut Vec3, pj: &mut Vec3, rest: f64, gain: f64) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{
-            _mm_add_sd, _mm_cvtsd_f64, _mm_load_sd, _mm_loadu_pd, _mm_mul_pd, _mm_mul_sd, _mm_set1_pd, _mm_store_sd,
-            _mm_storeu_pd, _mm_sub_pd, _mm_sub_sd, _mm_unpackhi_pd,
-        };
-        let (a, b) = (pi.as_mut_ptr(), pj.as_mut_ptr());
-        // SAFETY: SSE2 is part of every x86-64 target; a and b point to 3 f64 each.
-        unsafe {
-            let (axy, bxy) = (_mm_loadu_pd(a), _mm_loadu_pd(b));
-            let (az, bz) = (_mm_load_sd(a.add(2)), _mm_load_sd(b.add(2)));
-            let (dxy, dz) = (_mm_sub_pd(axy, bxy), _mm_sub_sd(az, bz));
-            let sq = _mm_mul_pd(dxy, dxy);
-            let len = _mm_cvtsd_f64(_mm_add_sd(_mm_add_sd(sq, _mm_unpackhi_pd(sq, sq)), _mm_mul_sd(dz, dz))).sqrt();
-            if len > f64::MIN_POSITIVE {
-                let f = _mm_set1_pd(gain * (len - rest) / len);
-                let (sxy, sz) = (_mm_mul_pd(dxy, f), _mm_mul_sd(dz, f));
-                _mm_storeu_pd(a, _mm_sub_pd(axy, sxy));
-                _mm_store_sd(a.add(2), _mm_sub_sd(az, sz));
-                _mm_storeu_pd(b, std::arch::x86_64::_mm_add_pd(bxy, sxy));
-                _mm_store_sd(b.add(2), _mm_add_sd(bz, sz));
-            }
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let d = *pi - *pj;
-        let len = d.norm();
-        if len > f64::MIN_POSITIVE {
-            let step = d * (gain * (len - rest) / len);
-            *pi -= step;
-            *pj += step;
-        }
-    }
-}
-
-/// Eq. (2) on N (even) constraints of one group at once: their square roots
-/// and divisions are issued together so that their latencies overlap (the
-/// one-pair kernel waits for each in turn). Results are identical to N calls
-/// of [`project_pair`].
-///
-/// # Safety
-/// The 2N particles are distinct, in bounds, and touched by no other thread.
-#[inline(always)]
-unsafe fn project_batch<const N: usize>(x: SharedParticles, pairs: &[[u32; 2]; N], rest: &[f64; N], gain: f64) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{
-            _mm_div_pd, _mm_loadu_pd, _mm_mul_pd, _mm_set_pd, _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd,
-        };
-        // SAFETY: guaranteed by the caller; SSE2 is part of every x86-64 target.
-        unsafe {
-            let p: [(&mut Vec3, &mut Vec3); N] = pairs.map(|[i, j]| (x.get(i as usize), x.get(j as usize)));
-            let d: [Vec3; N] = std::array::from_fn(|k| *p[k].0 - *p[k].1);
-            let sq: [f64; N] = std::array::from_fn(|k| (d[k].x * d[k].x + d[k].y * d[k].y) + d[k].z * d[k].z);
-            let mut len = [0.0; N];
-            for h in (0..N).step_by(2) {
-                _mm_storeu_pd(len.as_mut_ptr().add(h), _mm_sqrt_pd(_mm_set_pd(sq[h + 1], sq[h])));
-            }
-            let mut f = [0.0; N];
-            for h in (0..N).step_by(2) {
-                let l = _mm_loadu_pd(len.as_ptr().add(h));
-                let num = _mm_mul_pd(_mm_set_pd(gain, gain), _mm_sub_pd(l, _mm_loadu_pd(rest.as_ptr().add(h))));
-                _mm_storeu_pd(f.as_mut_ptr().add(h), _mm_div_pd(num, l));
-            }
-            for (k, (pi, pj)) in p.into_iter().enumerate() {
-                if len[k] > f64::MIN_POSITIVE {
-                    let step = d[k] * f[k];
-                    *pi -= step;
-                    *pj += step;
-                }
-            }
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    for (&[i, j], &l) in pairs.iter().zip(rest) {
-        // SAFETY: guaranteed by the caller.
-        unsafe { project_pair(x.get(i as usize), x.get(j as usize), l, gain) };
     }
 }
 

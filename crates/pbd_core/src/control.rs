@@ -5,6 +5,7 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::constraints::{Constraints, PARALLEL_THRESHOLD};
 use crate::error::{check_finite, check_ids, Error, Result};
+use crate::packed::{pack, unpack, Packed};
 use crate::procrustes::{check_spans_plane, rigid_fit};
 use crate::se3::{from_pose_error, pose_error, saturate};
 use crate::template::{Template, Vec3};
@@ -93,6 +94,7 @@ pub struct ShapeController {
     patches: Vec<Patch>,
     params: ControlParams,
     predicted: Vec<Vec3>,
+    packed: Vec<Packed>,
     scratch: Vec<Vec3>,
     snapped: bool,
 }
@@ -112,6 +114,7 @@ impl ShapeController {
             patches,
             params,
             predicted: vec![Vector3::zeros(); template.len()],
+            packed: vec![Packed::default(); template.len()],
             scratch: Vec::new(),
             snapped: false,
         })
@@ -151,7 +154,9 @@ impl ShapeController {
             *p = a + (b - a) * self.params.lam; // l.2
         }
         // l.3-5: solverIters passes, threads entered once for all of them
-        self.constraints.project_passes(&mut self.predicted, self.params.solver_iters, PARALLEL_THRESHOLD);
+        pack(&self.predicted, &mut self.packed);
+        self.constraints.project_packed(&mut self.packed, self.params.solver_iters, PARALLEL_THRESHOLD);
+        unpack(&self.packed, &mut self.predicted);
         Ok(false)
     }
 

@@ -42,6 +42,7 @@ pub mod constraints;
 pub mod control;
 pub mod error;
 pub mod init;
+pub mod packed;
 mod parallel;
 pub mod procrustes;
 pub mod se3;

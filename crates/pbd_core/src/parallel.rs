@@ -9,24 +9,32 @@
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use crate::template::Vec3;
-
 /// Spins before yielding the core, so that an oversubscribed machine does
 /// not burn a whole time slice on a waiting thread.
 const SPINS_BEFORE_YIELD: u32 = 1 << 10;
 
 /// Raw pointer to particles written by several threads, each its own part.
-#[derive(Clone, Copy)]
-pub(crate) struct SharedParticles(*mut Vec3);
+pub(crate) struct SharedParticles<T>(*mut T);
+impl<T> Clone for SharedParticles<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for SharedParticles<T> {}
 // SAFETY: only used to write disjoint particles from different threads
 // between two barriers.
-unsafe impl Send for SharedParticles {}
+unsafe impl<T> Send for SharedParticles<T> {}
 // SAFETY: as above.
-unsafe impl Sync for SharedParticles {}
+unsafe impl<T> Sync for SharedParticles<T> {}
 
-impl SharedParticles {
-    pub(crate) fn new(x: &mut [Vec3]) -> Self {
+impl<T> SharedParticles<T> {
+    pub(crate) fn new(x: &mut [T]) -> Self {
         Self(x.as_mut_ptr())
+    }
+
+    /// The raw pointer.
+    pub(crate) fn ptr(self) -> *mut T {
+        self.0
     }
 
     /// Particle `i`.
@@ -35,7 +43,7 @@ impl SharedParticles {
     /// `i` is in bounds, and no other thread accesses particle `i` meanwhile.
     #[inline]
     #[allow(clippy::mut_from_ref)]
-    pub(crate) unsafe fn get(&self, i: usize) -> &mut Vec3 {
+    pub(crate) unsafe fn get(&self, i: usize) -> &mut T {
         // SAFETY: guaranteed by the caller.
         unsafe { &mut *self.0.add(i) }
     }

@@ -3,11 +3,10 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use nalgebra::Vector3;
-
 use crate::constraints::Constraints;
 use crate::error::{check_finite, check_ids, Error, Result};
 use crate::init::max_depth_start;
+use crate::packed::{pack, unpack, Packed};
 use crate::parallel::{self, SharedParticles};
 use crate::template::{Template, Vec3};
 
@@ -141,9 +140,9 @@ impl KnownPoints {
         self.ids.is_empty()
     }
 
-    fn pin(&self, x: &mut [Vec3]) {
+    fn pin(&self, x: &mut [Packed]) {
         for (&i, p) in self.ids.iter().zip(&self.points) {
-            x[i] = *p; // Alg. 1 l.7
+            x[i] = Packed::new(p); // Alg. 1 l.7
         }
     }
 }
@@ -211,9 +210,12 @@ pub struct Tracker {
 struct Workspace {
     /// The stored shape before the current call, put back if the call diverges.
     backup: Vec<Vec3>,
+    /// The stored shape; the loop runs on its packed copy `x`.
     shape: Vec<Vec3>,
-    predicted: Vec<Vec3>,
-    velocity: Vec<Vec3>,
+    /// x, x̂ and v of Algorithm 1 as packed particles (see [`crate::packed`]).
+    x: Vec<Packed>,
+    predicted: Vec<Packed>,
+    velocity: Vec<Packed>,
 }
 
 impl Tracker {
@@ -229,8 +231,9 @@ impl Tracker {
             work: Workspace {
                 backup: template.rest().to_vec(),
                 shape: template.rest().to_vec(),
-                predicted: vec![Vector3::zeros(); n],
-                velocity: vec![Vector3::zeros(); n],
+                x: vec![Packed::default(); n],
+                predicted: vec![Packed::default(); n],
+                velocity: vec![Packed::default(); n],
             },
         })
     }
@@ -339,11 +342,13 @@ impl Workspace {
         known: &KnownPoints,
         params: &TrackerParams,
     ) -> TrackOutcome {
+        pack(&self.shape, &mut self.x);
         let (iterations, residual_m) = if constraints.is_parallel() {
             self.iterate_parallel(constraints, obs, known, params)
         } else {
             self.iterate_serial(constraints, obs, known, params)
         };
+        unpack(&self.x, &mut self.shape);
         let converged = residual_m <= params.eps_m;
         let flipped = known.is_empty() && self.flip_if_behind();
         TrackOutcome { iterations, residual_m, converged, flipped }
@@ -357,27 +362,27 @@ impl Workspace {
         params: &TrackerParams,
     ) -> (usize, f64) {
         let keep = 1.0 - params.damping;
-        self.velocity.fill(Vector3::zeros()); // Alg. 1 l.1
+        self.velocity.fill(Packed::default()); // Alg. 1 l.1
         let (mut iterations, mut residual) = (0, f64::INFINITY);
         while iterations < params.max_iters {
-            for ((p, x), v) in self.predicted.iter_mut().zip(&self.shape).zip(&self.velocity) {
-                *p = x + v * keep; // l.3
+            for ((p, x), v) in self.predicted.iter_mut().zip(&self.x).zip(&self.velocity) {
+                *p = x.add_scaled(v, keep); // l.3
             }
             for (&i, l) in obs.ids.iter().zip(&obs.rays) {
-                self.predicted[i] = l * l.dot(&self.predicted[i]); // l.4, eq. (3)
+                self.predicted[i] = self.predicted[i].onto_ray(l); // l.4, eq. (3)
             }
             for _ in 0..params.solver_iters {
-                constraints.project_with_threshold(&mut self.predicted, usize::MAX); // l.6, eq. (2)
+                constraints.project_packed(&mut self.predicted, 1, usize::MAX); // l.6, eq. (2)
                 known.pin(&mut self.predicted); // l.7
             }
             let mut sum_sq = 0.0;
-            for ((x, v), p) in self.shape.iter_mut().zip(&mut self.velocity).zip(&self.predicted) {
-                *v = p - *x; // l.9
+            for ((x, v), p) in self.x.iter_mut().zip(&mut self.velocity).zip(&self.predicted) {
+                *v = p.sub(x); // l.9
                 sum_sq += v.norm_squared();
                 *x = *p; // l.10
             }
             iterations += 1;
-            residual = (sum_sq / self.shape.len() as f64).sqrt();
+            residual = (sum_sq / self.x.len() as f64).sqrt();
             if residual <= params.eps_m {
                 break; // l.12
             }
@@ -396,10 +401,10 @@ impl Workspace {
         known: &KnownPoints,
         params: &TrackerParams,
     ) -> (usize, f64) {
-        let n = self.shape.len();
+        let n = self.x.len();
         let keep = 1.0 - params.damping;
         let (xs, ps, vs) = (
-            SharedParticles::new(&mut self.shape),
+            SharedParticles::new(&mut self.x),
             SharedParticles::new(&mut self.predicted),
             SharedParticles::new(&mut self.velocity),
         );
@@ -411,26 +416,26 @@ impl Workspace {
         // particles of its own range `own` or of its own chunk of one group.
         parallel::broadcast(|t, barrier| unsafe {
             let own = parallel::chunk(0..n, t, barrier.threads());
-            own.clone().for_each(|i| *vs.get(i) = Vector3::zeros()); // l.1
+            own.clone().for_each(|i| *vs.get(i) = Packed::default()); // l.1
             let (mut iterations, mut residual) = (0, f64::INFINITY);
             while iterations < params.max_iters {
                 for i in own.clone() {
-                    *ps.get(i) = *xs.get(i) + *vs.get(i) * keep; // l.3
+                    *ps.get(i) = xs.get(i).add_scaled(vs.get(i), keep); // l.3
                 }
                 for (&i, l) in obs.ids.iter().zip(&obs.rays).filter(|(i, _)| own.contains(i)) {
-                    *ps.get(i) = l * l.dot(ps.get(i)); // l.4
+                    *ps.get(i) = ps.get(i).onto_ray(l); // l.4
                 }
                 barrier.wait();
                 for _ in 0..params.solver_iters {
                     constraints.project_chunks(ps, t, barrier); // l.6
                     for (&i, p) in known.ids.iter().zip(&known.points).filter(|(i, _)| own.contains(i)) {
-                        *ps.get(i) = *p; // l.7
+                        *ps.get(i) = Packed::new(p); // l.7
                     }
                     barrier.wait();
                 }
                 let mut sum_sq = 0.0;
                 for i in own.clone() {
-                    let v = *ps.get(i) - *xs.get(i);
+                    let v = ps.get(i).sub(xs.get(i));
                     *vs.get(i) = v; // l.9
                     sum_sq += v.norm_squared();
                     *xs.get(i) = *ps.get(i); // l.10
