@@ -17,6 +17,8 @@
 //! s_ij = β ∈ (0, 1] between second-order neighbours (B-constraints,
 //! bending). Constraints are coloured into vertex-disjoint groups
 //! ([`constraints::greedy_colouring`]); one group is projected in parallel.
+//! The solver loops keep particles padded to `[x, y, z, 0]` ([`packed`]) so
+//! that an AVX2 kernel (chosen at run time) moves a particle per instruction.
 //!
 //! ## Reprojection, eq. (3)
 //! A visible particle with unit line of sight l_i is moved to the foot of
