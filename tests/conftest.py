@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from shapeservo import Camera, Template
 from shapeservo import synthetic as syn
+from shapeservo.printable import MarkerSpec, default_marker_size, smallest_dictionary
+from shapeservo.render import Renderer
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 KINECT_NPZ = REPO_ROOT.parent / "shared" / "datasets" / "kinect_paper" / "kinect_paper.npz"
@@ -34,6 +36,18 @@ def sheet() -> Template:
 def camera() -> Camera:
     """640 x 480, f = 600 px, principal point at the centre."""
     return syn.default_camera()
+
+
+@pytest.fixture(scope="session")
+def spec(sheet: Template) -> MarkerSpec:
+    """The printed marker layout of the sheet: marker k centred on particle k."""
+    return MarkerSpec(smallest_dictionary(sheet.n), default_marker_size(sheet), np.arange(sheet.n))
+
+
+@pytest.fixture(scope="session")
+def renderer(sheet: Template, spec: MarkerSpec, camera: Camera) -> Renderer:
+    """Draws the printed sheet on a deformed shape into the camera's image."""
+    return Renderer(sheet, spec, camera)
 
 
 @pytest.fixture(scope="session")

@@ -9,20 +9,9 @@ from shapeservo import synthetic as syn
 from shapeservo.cli import main
 from shapeservo.errors import ShapeServoError
 from shapeservo.perception import ArucoMatcher, KltMatcher, open_source, template_from_photo, track_frames
-from shapeservo.printable import MarkerSpec, default_marker_size, marker_bits, save_marker_template, smallest_dictionary
-from shapeservo.render import Renderer
+from shapeservo.printable import MarkerSpec, marker_bits, save_marker_template
 
 FRAMES = 100
-
-
-@pytest.fixture(scope="module")
-def spec(sheet):
-    return MarkerSpec(smallest_dictionary(sheet.n), default_marker_size(sheet), np.arange(sheet.n))
-
-
-@pytest.fixture(scope="module")
-def renderer(sheet, spec, camera):
-    return Renderer(sheet, spec, camera)
 
 
 def _sequence(rest: np.ndarray) -> np.ndarray:

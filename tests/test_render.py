@@ -13,23 +13,10 @@ from shapeservo.errors import ShapeServoError
 from shapeservo.perception import ArucoMatcher
 from shapeservo.printable import (
     MarkerSpec,
-    default_marker_size,
     load_marker_template,
     render_sheet,
     save_marker_template,
-    smallest_dictionary,
 )
-from shapeservo.render import Renderer
-
-
-@pytest.fixture(scope="module")
-def spec(sheet):
-    return MarkerSpec(smallest_dictionary(sheet.n), default_marker_size(sheet), np.arange(sheet.n))
-
-
-@pytest.fixture(scope="module")
-def renderer(sheet, spec, camera):
-    return Renderer(sheet, spec, camera)
 
 
 def test_sheet_puts_marker_k_on_particle_k(sheet, spec):

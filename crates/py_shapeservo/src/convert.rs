@@ -59,20 +59,11 @@ pub fn points(a: &PyReadonlyArray2<'_, f64>, what: &str) -> PyResult<Vec<Vec3>> 
 }
 
 /// (N,) int64 array into ids; negative ids are refused.
-pub fn ids(a: &PyReadonlyArray1<'_, i64>, what: &str, n: usize) -> PyResult<Vec<usize>> {
+pub fn ids(a: &PyReadonlyArray1<'_, i64>, what: &'static str, n: usize) -> PyResult<Vec<usize>> {
     a.as_array()
         .iter()
-        .map(|&id| usize::try_from(id).map_err(|_| CoreError(Error::IdOutOfRange { what: leak(what), id, n }).into()))
+        .map(|&id| usize::try_from(id).map_err(|_| CoreError(Error::IdOutOfRange { what, id, n }).into()))
         .collect()
-}
-
-fn leak(what: &str) -> &'static str {
-    match what {
-        "visible ids" => "visible ids",
-        "known ids" => "known_ids",
-        "patch ids" => "patch ids",
-        _ => "ids",
-    }
 }
 
 /// (M, 4, 4) float64 array into rigid transforms (each validated as SE(3)).

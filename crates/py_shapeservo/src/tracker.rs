@@ -93,7 +93,7 @@ impl TrackerCore {
     ) -> PyResult<(Observations, KnownPoints)> {
         let n = self.inner.shape().len();
         let obs = Observations::new(ids(vis_ids, "visible ids", n)?, &points(rays, "lines of sight")?, n);
-        let known = KnownPoints::new(ids(known_ids, "known ids", n)?, points(known_points, "known points")?, n);
+        let known = KnownPoints::new(ids(known_ids, "known_ids", n)?, points(known_points, "known points")?, n);
         Ok((obs.map_err(crate::convert::CoreError)?, known.map_err(crate::convert::CoreError)?))
     }
 
