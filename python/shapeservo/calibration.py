@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -169,9 +170,10 @@ class Board:
         ch_corners, ch_ids, _, _ = det.detectBoard(gray)
         if ch_ids is None or len(ch_ids) < 6:
             return None
-        # cv2 stub types detectedCorners as Sequence[MatLike]; for a CharucoBoard it is one Mat of corners
-        obj, img = board.matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
-        return np.asarray(obj, np.float64).reshape(-1, 3), np.asarray(img, np.float64).reshape(-1, 2)
+        # cv2's stub types detectedCorners as Sequence[MatLike]; for a CharucoBoard it is one Mat of corners
+        charuco_corners: Any = ch_corners
+        obj_points, img_points = board.matchImagePoints(charuco_corners, ch_ids)
+        return np.asarray(obj_points, np.float64).reshape(-1, 3), np.asarray(img_points, np.float64).reshape(-1, 2)
 
 
 @dataclass(frozen=True)
