@@ -56,6 +56,7 @@ pub mod constraints;
 pub mod control;
 pub mod error;
 pub mod init;
+mod pace;
 pub mod packed;
 mod parallel;
 pub mod procrustes;

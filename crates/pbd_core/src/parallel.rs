@@ -13,19 +13,29 @@
 //! and collapse. The barrier can be *halted* (a worker panicked, or the
 //! caller asked to stop): every wait, present and future, then returns
 //! [`Halt`], so no thread is left waiting for one that will never arrive.
+//!
+//! A loop can be *paced* ([`run_paced_team`], see [`crate::pace`]): when the
+//! team is slower than its leader alone (a thread lost its core to another
+//! job), the leader runs stretches of iterations by itself while the other
+//! threads sleep at the barrier. It then does every thread's part of each
+//! step, in the same partition ([`Team::parts`]), so the particles and the
+//! per-part sums are the same bit for bit whoever computed them.
 
+use std::cell::{Cell, RefCell};
 use std::ops::Range;
 use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, PoisonError};
 use std::time::{Duration, Instant};
+
+use crate::pace::Pacer;
 
 /// How long a waiting thread spins on the generation before it goes to
 /// sleep. Measured on the 2-core development machine (10,000 particles, 100
 /// iterations): 128 `pause`s (well under a µs on its cores) sent most waits
 /// to the futex, whose wake-up (~40 µs) made 2 threads 5x slower than 1
 /// (216 ms against 40 ms); 10 µs gives 28 ms. With a busy loop on one core,
-/// 2 threads are still 2.3x slower than 1 (1.7x with the short spin): see
-/// `benches/bench_contention.py`.
+/// 2 threads were still 2.3x slower than 1 (1.7x with the short spin),
+/// which pacing ([`crate::pace`]) addresses: see `benches/bench_contention.py`.
 const SPIN_BEFORE_SLEEP: Duration = Duration::from_micros(10);
 /// Spins between two reads of the clock while spinning.
 const SPINS_PER_CLOCK_READ: u32 = 64;
@@ -53,6 +63,10 @@ pub(crate) struct Barrier {
     sleepers: AtomicUsize,
     /// 0 while running, else `1 + Halt as u8`.
     halted: AtomicU8,
+    /// The iteration from which the leader runs alone (`usize::MAX`: none).
+    solo_from: AtomicUsize,
+    /// How many iterations the leader ran alone, set before it rejoins.
+    caught_up: AtomicUsize,
     lock: Mutex<()>,
     wake: Condvar,
 }
@@ -65,6 +79,8 @@ impl Barrier {
             generation: AtomicUsize::new(0),
             sleepers: AtomicUsize::new(0),
             halted: AtomicU8::new(0),
+            solo_from: AtomicUsize::new(usize::MAX),
+            caught_up: AtomicUsize::new(0),
             lock: Mutex::new(()),
             wake: Condvar::new(),
         }
@@ -137,13 +153,24 @@ impl Barrier {
     }
 }
 
-/// One thread's view of its team: its index, the team size and the barrier.
+/// One thread's view of its team: its index, the team size and the
+/// barrier; the leader of a paced team also holds the pacer.
 pub(crate) struct Team<'a> {
     thread: usize,
     barrier: &'a Barrier,
+    pacer: Option<RefCell<&'a mut Pacer>>,
+    /// Leader: whether the current iteration runs on it alone.
+    solo: Cell<bool>,
+    /// Leader: iterations run alone since the others began to sit out.
+    solo_iters: Cell<usize>,
 }
 
-impl Team<'_> {
+impl<'a> Team<'a> {
+    fn new(thread: usize, barrier: &'a Barrier, pacer: Option<&'a mut Pacer>) -> Self {
+        let solo = pacer.as_ref().is_some_and(|p| p.solo());
+        Self { thread, barrier, pacer: pacer.map(RefCell::new), solo: Cell::new(solo), solo_iters: Cell::new(0) }
+    }
+
     /// This thread's index, 0 for the calling thread.
     pub(crate) fn thread(&self) -> usize {
         self.thread
@@ -154,9 +181,12 @@ impl Team<'_> {
         self.barrier.threads
     }
 
-    /// Waits for the whole team (see [`Barrier`]).
+    /// Waits for the whole team (see [`Barrier`]); at once while the leader runs alone.
     #[inline]
     pub(crate) fn wait(&self) -> Result<(), Halt> {
+        if self.solo.get() {
+            return Ok(());
+        }
         self.barrier.wait()
     }
 
@@ -166,9 +196,80 @@ impl Team<'_> {
         why
     }
 
-    /// The part of `range` that this thread owns.
+    /// The parts of the work this thread does now: its own, or every
+    /// thread's while the leader runs alone.
+    pub(crate) fn parts(&self) -> Range<usize> {
+        if self.solo.get() {
+            0..self.threads()
+        } else {
+            self.thread..self.thread + 1
+        }
+    }
+
+    /// The part of `range` that belongs to part `part` (see [`Self::parts`]).
+    pub(crate) fn part(&self, range: Range<usize>, part: usize) -> Range<usize> {
+        chunk(range, part, self.threads())
+    }
+
+    /// The part of `range` that this thread does now: the union of its
+    /// [`Self::parts`] (contiguous).
     pub(crate) fn own(&self, range: Range<usize>) -> Range<usize> {
-        chunk(range, self.thread, self.threads())
+        let parts = self.parts();
+        self.part(range.clone(), parts.start).start..self.part(range, parts.end - 1).end
+    }
+
+    /// At the top of iteration `k` of a paced loop: a thread that the leader
+    /// left out sleeps until the leader has run its stretch alone, and
+    /// returns how many iterations that was (0: this thread takes part in
+    /// iteration `k`).
+    pub(crate) fn sit_out(&self, k: usize) -> Result<usize, Halt> {
+        if self.thread == 0 || self.barrier.solo_from.load(Ordering::Acquire) != k {
+            return Ok(0);
+        }
+        self.barrier.wait()?;
+        Ok(self.barrier.caught_up.load(Ordering::Acquire))
+    }
+
+    /// Ends iteration `k` of a paced loop in place of a [`Self::wait`]: the
+    /// leader times it and decides how iteration `k + 1` runs; the other
+    /// threads learn it at [`Self::sit_out`].
+    pub(crate) fn end_iteration(&self, k: usize) -> Result<(), Halt> {
+        let Some(pacer) = &self.pacer else {
+            return self.barrier.wait();
+        };
+        let next_solo = pacer.borrow_mut().end_iteration();
+        if self.solo.get() {
+            self.solo_iters.set(self.solo_iters.get() + 1);
+            if !next_solo {
+                self.rejoin()?;
+            }
+            return Ok(());
+        }
+        if next_solo {
+            self.barrier.solo_from.store(k + 1, Ordering::Release);
+        }
+        self.barrier.wait()?;
+        if next_solo {
+            self.solo.set(true);
+            self.solo_iters.set(0);
+        }
+        Ok(())
+    }
+
+    /// Ends a paced loop (on every thread): the leader wakes the threads
+    /// that sat out its last stretch.
+    pub(crate) fn finish(&self) -> Result<(), Halt> {
+        if self.solo.get() && self.solo_iters.get() > 0 {
+            self.rejoin()?;
+        }
+        Ok(())
+    }
+
+    /// Leader: tells the threads sitting out how many iterations it ran and wakes them.
+    fn rejoin(&self) -> Result<(), Halt> {
+        self.barrier.caught_up.store(self.solo_iters.replace(0), Ordering::Release);
+        self.solo.set(false);
+        self.barrier.wait()
     }
 }
 
@@ -190,20 +291,36 @@ impl Drop for HaltOnPanic<'_> {
 /// 4-10x slower at a barrier than fresh threads on the 2-core machine. A
 /// panic in any thread halts the team and is re-raised here.
 pub(crate) fn run_team<T: Send>(threads: usize, work: impl Fn(&Team<'_>) -> T + Sync) -> T {
+    run(threads, None, work)
+}
+
+/// [`run_team`] for a paced loop (see [`Team::end_iteration`]), with the
+/// pacer that the loop's owner keeps between calls (unused on one thread).
+pub(crate) fn run_paced_team<T: Send>(threads: usize, pacer: &mut Pacer, work: impl Fn(&Team<'_>) -> T + Sync) -> T {
+    run(threads, Some(pacer), work)
+}
+
+fn run<T: Send>(threads: usize, mut pacer: Option<&mut Pacer>, work: impl Fn(&Team<'_>) -> T + Sync) -> T {
     let barrier = Barrier::new(threads.clamp(1, MAX_TEAM));
-    let run = |thread: usize| {
+    let run = |thread: usize, pacer: Option<&mut Pacer>| {
         let _guard = HaltOnPanic(&barrier);
-        work(&Team { thread, barrier: &barrier })
+        work(&Team::new(thread, &barrier, pacer))
     };
     if barrier.threads == 1 {
-        return run(0);
+        return run(0, None);
+    }
+    if let Some(p) = pacer.as_deref_mut() {
+        p.begin();
+        if p.solo() {
+            barrier.solo_from.store(0, Ordering::Relaxed); // published by the spawns
+        }
     }
     std::thread::scope(|scope| {
         let run = &run;
         for t in 1..barrier.threads {
-            scope.spawn(move || run(t));
+            scope.spawn(move || run(t, None));
         }
-        run(0)
+        run(0, pacer)
     })
 }
 
@@ -259,7 +376,25 @@ impl<T> SharedParticles<T> {
 
 #[cfg(test)]
 mod tests {
-    use super::{run_team, Halt};
+    use super::{run_paced_team, run_team, Halt};
+    use crate::pace::{Pacer, Policy};
+
+    #[test]
+    fn a_panic_of_the_leader_running_alone_wakes_the_others() {
+        let mut pacer = Pacer::new(Policy::Alternate { team: 1, solo: 100 });
+        let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_paced_team(2, &mut pacer, |team| {
+                for k in 0..10 {
+                    if team.sit_out(k)? == 0 {
+                        assert!(k < 5, "the leader fails in its solo stretch");
+                        team.end_iteration(k)?;
+                    }
+                }
+                team.finish()
+            })
+        }));
+        assert!(caught.is_err(), "the leader's panic reaches the caller");
+    }
 
     #[test]
     fn a_panicking_thread_halts_the_others() {

@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use crate::constraints::Constraints;
 use crate::error::{check_finite, check_ids, Error, Result};
 use crate::init::max_depth_start;
+use crate::pace::Pacer;
 use crate::packed::{pack, unpack, Packed};
 use crate::parallel::{self, Halt, SharedParticles, Team};
 use crate::template::{Template, Vec3};
@@ -232,6 +233,8 @@ struct Workspace {
     x: Vec<Packed>,
     predicted: Vec<Packed>,
     velocity: Vec<Packed>,
+    /// How the loop's team has been keeping pace (see [`crate::pace`]).
+    pacer: Pacer,
 }
 
 impl Tracker {
@@ -250,6 +253,7 @@ impl Tracker {
                 x: vec![Packed::default(); n],
                 predicted: vec![Packed::default(); n],
                 velocity: vec![Packed::default(); n],
+                pacer: Pacer::default(),
             },
         })
     }
@@ -423,8 +427,7 @@ impl Workspace {
 
     /// The iteration loop of Algorithm 1 on a team of threads: one thread
     /// below the size threshold ([`Constraints::is_parallel`]), else every
-    /// rayon thread. Allocation-free for one thread.
-    #[allow(clippy::too_many_arguments)]
+    /// rayon thread, paced (see [`crate::pace`]). Allocation-free for one thread.
     fn iterate(
         &mut self,
         constraints: &Constraints,
@@ -441,8 +444,13 @@ impl Workspace {
             predicted: SharedParticles::new(&mut self.predicted),
             velocity: SharedParticles::new(&mut self.velocity),
             partial: std::array::from_fn(|_| AtomicU64::new(0)),
+            constraints,
+            obs,
+            known,
+            params,
+            mode,
         };
-        let ran = parallel::run_team(threads, |team| state.run(team, constraints, obs, known, params, stop, mode));
+        let ran = parallel::run_paced_team(threads, &mut self.pacer, |team| state.run(team, stop));
         let (iterations, residual_m) = match ran {
             Ok(done) => done,
             Err(Halt::Interrupted) => return Err(Error::Interrupted),
@@ -478,74 +486,93 @@ impl Run {
     const FRESH: Self = Self { resume: false, finish: true };
 }
 
-/// x, x̂ and v of Algorithm 1 shared by a team of threads, and the per-thread
+/// x, x̂ and v of Algorithm 1 shared by a team of threads, the per-part
 /// partial sums of |v|² (two sets, alternating between iterations, so that
-/// no barrier is needed after reading them).
-struct LoopState {
+/// no barrier is needed after reading them) and the loop's inputs.
+struct LoopState<'a> {
     x: SharedParticles<Packed>,
     predicted: SharedParticles<Packed>,
     velocity: SharedParticles<Packed>,
     partial: [AtomicU64; 2 * parallel::MAX_TEAM],
+    constraints: &'a Constraints,
+    obs: &'a Observations,
+    known: &'a KnownPoints,
+    params: &'a TrackerParams,
+    mode: Run,
 }
 
-impl LoopState {
-    /// The loop body of Algorithm 1 for one thread of `team`: the thread owns
-    /// a contiguous range of particles for the per-particle lines and a chunk
-    /// of every colour group; barriers separate the steps. With one thread
-    /// it is the serial loop; the shape is the same bit for bit for every
-    /// team size (a group's constraints touch disjoint particles), only the
-    /// summation order of RMS(v) differs. Lines 9-10 of one iteration are
-    /// fused with line 3 of the next (one sweep over the particles).
-    #[allow(clippy::too_many_arguments)] // the loop's inputs, passed through from `iterate`
-    fn run(
-        &self,
-        team: &Team<'_>,
-        constraints: &Constraints,
-        obs: &Observations,
-        known: &KnownPoints,
-        params: &TrackerParams,
-        stop: StopCheck<'_>,
-        mode: Run,
-    ) -> std::result::Result<(usize, f64), Halt> {
-        let own = team.own(0..constraints.n_particles());
-        let keep = 1.0 - params.damping;
-        // SAFETY: x and v of `own` are touched by this thread only; x̂ of
-        // `own` is borrowed only between two barriers (the kernel writes
-        // other threads' particles only between them too).
-        let (x, v) = unsafe { (self.x.slice(own.clone()), self.velocity.slice(own.clone())) };
-        let predicted = || unsafe { self.predicted.slice(own.clone()) };
-        if !mode.resume {
-            v.fill(Packed::default()); // l.1
-            predicted().copy_from_slice(x); // l.3 with v = 0
-        } // else v and x̂ are where the previous call left them
-
+impl LoopState<'_> {
+    /// The loop of Algorithm 1 for one thread of `team`. With one thread it
+    /// is the serial loop; the shape is the same bit for bit for every team
+    /// size (a group's constraints touch disjoint particles), only the
+    /// summation order of RMS(v) differs. The leader may run stretches of
+    /// iterations alone ([`crate::pace`]) while the others sit them out; it
+    /// then sums RMS(v) over the same parts, so the pacing never changes a
+    /// result. Lines 9-10 of one iteration are fused with line 3 of the next
+    /// (one sweep over the particles).
+    fn run(&self, team: &Team<'_>, stop: StopCheck<'_>) -> std::result::Result<(usize, f64), Halt> {
         let (mut iterations, mut residual) = (0, f64::INFINITY);
-        while iterations < params.max_iters {
-            let p = predicted();
-            for (&i, l) in obs.ids.iter().zip(&obs.rays).filter(|(i, _)| own.contains(i)) {
-                p[i - own.start] = p[i - own.start].onto_ray(l); // l.4, eq. (3)
+        while iterations < self.params.max_iters {
+            let skipped = team.sit_out(iterations)?;
+            if skipped == 0 {
+                self.step(team, iterations)?;
+                team.end_iteration(iterations)?;
             }
-            team.wait()?;
-            for _ in 0..params.solver_iters {
-                constraints.project_chunks(self.predicted, team)?; // l.6, eq. (2)
-                known.pin_range(predicted(), own.clone()); // l.7
-                team.wait()?;
-            }
-            let sum_sq = advance(x, v, predicted(), keep); // l.9-10, then l.3
-            let sums = &self.partial[(iterations % 2) * team.threads()..][..team.threads()];
-            sums[team.thread()].store(sum_sq.to_bits(), Ordering::Relaxed);
-            team.wait()?;
-            let total: f64 = sums.iter().map(|s| f64::from_bits(s.load(Ordering::Relaxed))).sum();
-            iterations += 1;
-            residual = (total / constraints.n_particles() as f64).sqrt();
-            if residual <= params.eps_m {
+            iterations += skipped.max(1);
+            residual = self.residual(team, iterations - 1);
+            if residual <= self.params.eps_m {
                 break; // l.12, the same decision on every thread
             }
             if team.thread() == 0 && stop() {
                 return Err(team.halt(Halt::Interrupted));
             }
         }
+        team.finish()?;
         Ok((iterations, residual))
+    }
+
+    /// Iteration `k` (l.1 and l.3 first when k = 0 and the call is fresh)
+    /// on this thread's particles and chunks of every colour group
+    /// ([`Team::own`]), barriers between the steps, up to the partial sums
+    /// of |v|², one per part ([`Team::parts`]).
+    fn step(&self, team: &Team<'_>, k: usize) -> std::result::Result<(), Halt> {
+        let n = self.constraints.n_particles();
+        let own = team.own(0..n);
+        // SAFETY (every slice below): x, x̂ and v of `own` are touched by this
+        // thread only between two barriers (the kernel writes other threads'
+        // particles only between them too); the slices do not outlive them.
+        let predicted = || unsafe { self.predicted.slice(own.clone()) };
+        if k == 0 && !self.mode.resume {
+            unsafe { self.velocity.slice(own.clone()) }.fill(Packed::default()); // l.1
+            predicted().copy_from_slice(unsafe { self.x.slice(own.clone()) }); // l.3 with v = 0
+        } // else v and x̂ are where the previous iteration (or call) left them
+        let p = predicted();
+        for (&i, l) in self.obs.ids.iter().zip(&self.obs.rays).filter(|(i, _)| own.contains(i)) {
+            p[i - own.start] = p[i - own.start].onto_ray(l); // l.4, eq. (3)
+        }
+        team.wait()?;
+        for _ in 0..self.params.solver_iters {
+            self.constraints.project_chunks(self.predicted, team)?; // l.6, eq. (2)
+            self.known.pin_range(predicted(), own.clone()); // l.7
+            team.wait()?;
+        }
+        let keep = 1.0 - self.params.damping;
+        let sums = &self.partial[(k % 2) * team.threads()..][..team.threads()];
+        for part in team.parts() {
+            let r = team.part(0..n, part);
+            let (x, v, p) =
+                unsafe { (self.x.slice(r.clone()), self.velocity.slice(r.clone()), self.predicted.slice(r)) };
+            sums[part].store(advance(x, v, p, keep).to_bits(), Ordering::Relaxed);
+            // l.9-10, then l.3
+        }
+        Ok(())
+    }
+
+    /// RMS(v) of iteration `k` from its partial sums, added in part order.
+    fn residual(&self, team: &Team<'_>, k: usize) -> f64 {
+        let sums = &self.partial[(k % 2) * team.threads()..][..team.threads()];
+        let total: f64 = sums.iter().map(|s| f64::from_bits(s.load(Ordering::Relaxed))).sum();
+        (total / self.constraints.n_particles() as f64).sqrt()
     }
 }
 
@@ -561,4 +588,84 @@ fn advance(x: &mut [Packed], v: &mut [Packed], p: &mut [Packed], keep: f64) -> f
         *p = p.add_scaled(v, keep);
     }
     sum_sq
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    use super::{KnownPoints, Observations, Tracker, TrackerParams};
+    use crate::pace::{Pacer, Policy};
+    use crate::{Error, Template, Vec3};
+
+    /// A 60 x 60 grid (threaded), 5 particles seen and 4 pinned on a bent truth, from flat.
+    fn case(params: TrackerParams) -> (Tracker, Vec<Vec3>, Observations, KnownPoints) {
+        let t = Template::grid(60, 60, 0.6, 0.6, 1.0).unwrap();
+        assert!(crate::Constraints::from_template(&t).is_parallel(), "big enough to thread");
+        let bent = |p: &Vec3, k: f64| Vec3::new(p.x, p.y, 0.8 + k * p.x * p.x);
+        let truth: Vec<Vec3> = t.rest().iter().map(|p| bent(p, 1.5)).collect();
+        let ids = vec![7, 500, 1801, 2222, 3500];
+        let obs = Observations::new(ids.clone(), &ids.iter().map(|&i| truth[i]).collect::<Vec<_>>(), t.len()).unwrap();
+        let pins = vec![0, 1, 60, 61];
+        let known = KnownPoints::new(pins.clone(), pins.iter().map(|&i| truth[i]).collect(), t.len()).unwrap();
+        let mut tracker = Tracker::new(&t, params).unwrap();
+        tracker.reset(&t.rest().iter().map(|p| bent(p, 0.0)).collect::<Vec<_>>()).unwrap();
+        (tracker, truth, obs, known)
+    }
+
+    /// Two calls (the second from the first's shape) on `threads` threads
+    /// with `policy`: iterations, residual bits and shape of each.
+    fn two_calls(threads: usize, policy: Policy, params: TrackerParams) -> Vec<(usize, u64, Vec<Vec3>)> {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let (mut tracker, _, obs, known) = case(params);
+        tracker.work.pacer = Pacer::new(policy);
+        pool.install(|| {
+            (0..2)
+                .map(|_| {
+                    let out = tracker.track(&obs, &known).unwrap();
+                    (out.iterations, out.residual_m.to_bits(), tracker.shape().to_vec())
+                })
+                .collect()
+        })
+    }
+
+    #[test]
+    fn the_leader_running_alone_changes_no_bit() {
+        // 45 = 6 x (2 + 5) + 3: the first call ends inside a solo stretch,
+        // the second starts in one.
+        let fixed = TrackerParams { max_iters: 45, eps_m: 0.0, ..TrackerParams::default() };
+        let alternate = Policy::Alternate { team: 2, solo: 5 };
+        let team_only = Policy::Alternate { team: u32::MAX, solo: 1 };
+        // ε = RMS(v) of iteration 31, the 3rd of a stretch of 7: the loop stops inside a solo stretch.
+        let eps_m = f64::from_bits(two_calls(2, team_only, TrackerParams { max_iters: 31, ..fixed })[0].1);
+        let converging = TrackerParams { eps_m, ..fixed };
+        for params in [fixed, converging] {
+            let paced = two_calls(2, alternate, params);
+            assert_eq!(paced, two_calls(2, team_only, params), "team and leader alone give the same bits");
+            if params.eps_m == 0.0 {
+                // (1 thread sums RMS(v) in another order: it may stop one iteration apart at ε > 0)
+                let serial = two_calls(1, Policy::Adaptive, params);
+                for (s, p) in serial.iter().zip(&paced) {
+                    assert_eq!((s.0, &s.2), (p.0, &p.2), "and the serial shape");
+                }
+            }
+        }
+        let stopped = two_calls(2, alternate, converging)[0].0;
+        assert!(stopped <= 31 && (stopped - 1) % 7 >= 2, "stopped after {stopped} iterations, inside a solo stretch");
+    }
+
+    #[test]
+    fn a_stop_while_the_leader_runs_alone_stops_the_team() {
+        let params = TrackerParams { max_iters: 1000, eps_m: 0.0, ..TrackerParams::default() };
+        let (mut tracker, _, obs, known) = case(params);
+        tracker.work.pacer = Pacer::new(Policy::Alternate { team: 2, solo: 5 });
+        let before = tracker.shape().to_vec();
+        let calls = AtomicUsize::new(0);
+        let stop = || calls.fetch_add(1, Ordering::Relaxed) == 4; // after iteration 4, run alone
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let out = pool.install(|| tracker.track_with_stop(&obs, &known, &stop));
+        assert!(matches!(out, Err(Error::Interrupted)), "{out:?}");
+        assert_eq!(calls.load(Ordering::Relaxed), 5);
+        assert_eq!(tracker.shape(), &before[..], "the shape before the call is kept");
+    }
 }
