@@ -75,20 +75,51 @@ _LONG_TRACK = textwrap.dedent(
 )
 
 
-@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")
-def test_ctrl_c_stops_a_long_track_with_keyboard_interrupt() -> None:
+_HEAVY_CONSTRUCTOR = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from shapeservo import Template
+    points = np.random.default_rng(0).uniform(-1.0, 1.0, (200_000, 3)) * [1.0, 1.0, 0.0]
+    print("ready", flush=True)
+    try:
+        Template.grid(1000, 1000, 1.0, 1.0) if sys.argv[1] == "grid" else Template(points)
+    except KeyboardInterrupt:
+        print(f"interrupted at={time.monotonic()}", flush=True)
+        sys.exit(0)
+    print("finished", flush=True)
+    """
+)
+
+
+def _sigint_after_ready(script: str, *args: str) -> tuple[str, float]:
+    """Runs `script` in a child, sends SIGINT 0.5 s after it prints "ready"; returns (its next output, latency s)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    child = subprocess.Popen([sys.executable, "-c", _LONG_TRACK], stdout=subprocess.PIPE, text=True, env=env)
+    cmd = [sys.executable, "-c", script, *args]
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
     assert child.stdout is not None
     assert child.stdout.readline().strip() == "ready"
-    time.sleep(0.5)  # well inside the track call (10 million iterations would take hours)
+    time.sleep(0.5)  # well inside the call
     sent = time.monotonic()
     child.send_signal(signal.SIGINT)
     out, _ = child.communicate(timeout=30)
     assert child.returncode == 0, out
+    assert out.startswith("interrupted"), out
+    return out, float(out.split("at=")[1]) - sent
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")
+def test_ctrl_c_stops_a_long_track_with_keyboard_interrupt() -> None:
+    out, latency = _sigint_after_ready(_LONG_TRACK)  # 10 million iterations would take hours
     assert out.startswith("interrupted kept=True"), out
-    latency = float(out.split("at=")[1]) - sent
     assert latency < 2.0, f"KeyboardInterrupt came {latency:.2f} s after SIGINT"  # generous: ~20 ms expected
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")
+@pytest.mark.parametrize("how", ["grid", "delaunay"])
+def test_ctrl_c_stops_a_long_template_construction(how: str) -> None:
+    _, latency = _sigint_after_ready(_HEAVY_CONSTRUCTOR, how)  # seconds of work without the signal
+    assert latency < 2.0, f"{how}: KeyboardInterrupt came {latency:.2f} s after SIGINT"  # ~20-300 ms expected
 
 
 def test_two_threads_on_one_tracker_get_tracker_busy_error(camera) -> None:

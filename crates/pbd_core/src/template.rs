@@ -9,6 +9,7 @@ use std::collections::{BTreeSet, HashMap, HashSet};
 use nalgebra::{Matrix3, Point2, Vector3};
 
 use crate::error::{check_finite, Error, Result};
+use crate::tracker::{StopCheck, NEVER_STOP};
 
 /// One particle position in metres.
 pub type Vec3 = Vector3<f64>;
@@ -27,6 +28,9 @@ pub const MAX_B_CONSTRAINTS: usize = 32 * MAX_PARTICLES;
 /// Rest coordinates must lie within this many metres of the origin, so that
 /// squared distances and the solver's sums stay far from overflow.
 pub const MAX_COORDINATE_M: f64 = 1e6;
+/// The `_with_stop` constructors ask their stop check once per this many
+/// items of each long loop (triangles, particles).
+const STOP_POLL_EVERY: usize = 1024;
 
 /// Rest shape, triangle mesh and constraint graph of a deformable object.
 #[derive(Debug, Clone)]
@@ -46,23 +50,43 @@ impl Template {
     /// and on sizes beyond [`MAX_PARTICLES`], [`MAX_TRIANGLES`] and
     /// [`MAX_B_CONSTRAINTS`] or coordinates beyond [`MAX_COORDINATE_M`].
     pub fn new(rest: Vec<Vec3>, triangles: Vec<[usize; 3]>, bending: f64) -> Result<Self> {
+        Self::new_with_stop(rest, triangles, bending, NEVER_STOP)
+    }
+
+    /// [`Self::new`] that asks `stop` now and then (on the calling thread)
+    /// and returns [`Error::Interrupted`] when it says yes: a million-particle
+    /// mesh takes seconds.
+    pub fn new_with_stop(
+        rest: Vec<Vec3>,
+        triangles: Vec<[usize; 3]>,
+        bending: f64,
+        stop: StopCheck<'_>,
+    ) -> Result<Self> {
         check_bending(bending)?;
         check_rest(&rest)?;
         check_triangles(&triangles, rest.len())?;
-        let edges_a = unique_edges(&triangles);
+        poll(stop, 0)?;
+        let edges_a = unique_edges(&triangles, stop)?;
         for &[i, j] in &edges_a {
             if (rest[i] - rest[j]).norm() <= f64::EPSILON {
                 return Err(Error::ZeroLengthEdge { i, j });
             }
         }
-        let edges_b = second_order_edges(rest.len(), &edges_a)?;
+        let edges_b = second_order_edges(rest.len(), &edges_a, stop)?;
         Ok(Self { rest, triangles, edges_a, edges_b, bending })
     }
 
     /// Builds a template from rest points alone: Delaunay triangulation (the
     /// `delaunator` crate) of the points projected on their best-fit plane.
     pub fn from_points(rest: Vec<Vec3>, bending: f64) -> Result<Self> {
+        Self::from_points_with_stop(rest, bending, NEVER_STOP)
+    }
+
+    /// [`Self::from_points`] that can be stopped as [`Self::new_with_stop`]
+    /// (between the steps; the triangulation itself runs to its end).
+    pub fn from_points_with_stop(rest: Vec<Vec3>, bending: f64, stop: StopCheck<'_>) -> Result<Self> {
         check_rest(&rest)?;
+        poll(stop, 0)?;
         let flat = project_on_best_fit_plane(&rest);
         let pts: Vec<delaunator::Point> = flat.iter().map(|p| delaunator::Point { x: p.x, y: p.y }).collect();
         let tri = delaunator::triangulate(&pts);
@@ -70,14 +94,27 @@ impl Template {
             return Err(Error::Triangulation { reason: "the points are collinear".into() });
         }
         let triangles: Vec<[usize; 3]> = tri.triangles.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect();
-        let triangles = peel_hull_slivers(&rest, triangles);
-        Self::new(rest, triangles, bending)
+        poll(stop, 0)?;
+        let triangles = peel_hull_slivers(&rest, triangles, stop)?;
+        Self::new_with_stop(rest, triangles, bending, stop)
     }
 
     /// A flat rows x cols grid of `width` x `height` metres in the plane z = 0,
     /// centred on the origin; particle `r * cols + c` sits at row r, column c
     /// (x grows with c, y with r). Cells are split along alternating diagonals.
     pub fn grid(rows: usize, cols: usize, width: f64, height: f64, bending: f64) -> Result<Self> {
+        Self::grid_with_stop(rows, cols, width, height, bending, NEVER_STOP)
+    }
+
+    /// [`Self::grid`] that can be stopped as [`Self::new_with_stop`].
+    pub fn grid_with_stop(
+        rows: usize,
+        cols: usize,
+        width: f64,
+        height: f64,
+        bending: f64,
+        stop: StopCheck<'_>,
+    ) -> Result<Self> {
         let n = rows.saturating_mul(cols);
         if rows < 2 || cols < 2 {
             return Err(Error::TooFewParticles { got: n });
@@ -95,6 +132,7 @@ impl Template {
             .collect();
         let mut triangles = Vec::with_capacity(2 * (rows - 1) * (cols - 1));
         for r in 0..rows - 1 {
+            poll(stop, 0)?;
             for c in 0..cols - 1 {
                 let (a, b) = (r * cols + c, r * cols + c + 1);
                 let (d, e) = (a + cols, b + cols);
@@ -105,7 +143,7 @@ impl Template {
                 }
             }
         }
-        Self::new(rest, triangles, bending)
+        Self::new_with_stop(rest, triangles, bending, stop)
     }
 
     /// Number of particles.
@@ -205,12 +243,24 @@ fn check_triangles(triangles: &[[usize; 3]], n: usize) -> Result<()> {
     Ok(())
 }
 
-fn unique_edges(triangles: &[[usize; 3]]) -> Vec<[usize; 2]> {
-    let set: BTreeSet<[usize; 2]> = triangles.iter().flat_map(triangle_edges).collect();
-    set.into_iter().collect()
+/// [`Error::Interrupted`] when `k` is a multiple of [`STOP_POLL_EVERY`] and `stop` says so.
+fn poll(stop: StopCheck<'_>, k: usize) -> Result<()> {
+    if k.is_multiple_of(STOP_POLL_EVERY) && stop() {
+        return Err(Error::Interrupted);
+    }
+    Ok(())
 }
 
-fn second_order_edges(n: usize, edges_a: &[[usize; 2]]) -> Result<Vec<[usize; 2]>> {
+fn unique_edges(triangles: &[[usize; 3]], stop: StopCheck<'_>) -> Result<Vec<[usize; 2]>> {
+    let mut set = BTreeSet::new();
+    for (k, t) in triangles.iter().enumerate() {
+        poll(stop, k)?;
+        set.extend(triangle_edges(t));
+    }
+    Ok(set.into_iter().collect())
+}
+
+fn second_order_edges(n: usize, edges_a: &[[usize; 2]], stop: StopCheck<'_>) -> Result<Vec<[usize; 2]>> {
     let mut neighbours = vec![Vec::new(); n];
     for &[i, j] in edges_a {
         neighbours[i].push(j);
@@ -221,7 +271,8 @@ fn second_order_edges(n: usize, edges_a: &[[usize; 2]]) -> Result<Vec<[usize; 2]
     check_count("second-order neighbour pairs (B-constraint candidates)", pairs, MAX_B_CONSTRAINTS)?;
     let a_set: HashSet<[usize; 2]> = edges_a.iter().copied().collect();
     let mut b_set = BTreeSet::new();
-    for around in &neighbours {
+    for (v, around) in neighbours.iter().enumerate() {
+        poll(stop, v)?;
         for (k, &i) in around.iter().enumerate() {
             for &j in &around[k + 1..] {
                 let e = [i.min(j), i.max(j)];
@@ -242,15 +293,16 @@ const SLIVER_EDGE_RATIO: f64 = 2.5;
 /// the object and would act as stiff chords): boundary triangles with a
 /// boundary edge longer than [`SLIVER_EDGE_RATIO`] median edges are peeled,
 /// repeatedly, unless that would leave a particle without a triangle.
-fn peel_hull_slivers(rest: &[Vec3], mut triangles: Vec<[usize; 3]>) -> Vec<[usize; 3]> {
+fn peel_hull_slivers(rest: &[Vec3], mut triangles: Vec<[usize; 3]>, stop: StopCheck<'_>) -> Result<Vec<[usize; 3]>> {
     let length = |[i, j]: [usize; 2]| (rest[i] - rest[j]).norm();
-    let mut lengths: Vec<f64> = unique_edges(&triangles).into_iter().map(length).collect();
+    let mut lengths: Vec<f64> = unique_edges(&triangles, stop)?.into_iter().map(length).collect();
     lengths.sort_by(f64::total_cmp);
     let limit = SLIVER_EDGE_RATIO * lengths[lengths.len() / 2];
     loop {
         let mut uses: HashMap<[usize; 2], usize> = HashMap::new();
         let mut per_vertex = vec![0usize; rest.len()];
-        for t in &triangles {
+        for (k, t) in triangles.iter().enumerate() {
+            poll(stop, k)?; // each pass is a sweep over the triangles
             for e in triangle_edges(t) {
                 *uses.entry(e).or_default() += 1;
             }
@@ -262,7 +314,7 @@ fn peel_hull_slivers(rest: &[Vec3], mut triangles: Vec<[usize; 3]>) -> Vec<[usiz
             triangle_edges(t).into_iter().any(|e| uses[&e] == 1 && length(e) > limit)
                 && t.iter().all(|&v| per_vertex[v] > 1)
         };
-        let Some(k) = triangles.iter().position(is_sliver) else { return triangles };
+        let Some(k) = triangles.iter().position(is_sliver) else { return Ok(triangles) };
         triangles.swap_remove(k);
     }
 }

@@ -4,7 +4,7 @@ use numpy::{PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pbd_core::Template;
 use pyo3::prelude::*;
 
-use crate::convert::{bad_input, points, points_to_py, run};
+use crate::convert::{bad_input, points, points_to_py, run_stoppable};
 
 /// Rest shape, mesh and constraint graph (see `shapeservo.Template`).
 #[pyclass(module = "shapeservo._core", frozen)]
@@ -14,7 +14,8 @@ pub struct TemplateCore {
 
 #[pymethods]
 impl TemplateCore {
-    /// From rest points (N, 3) and optional triangles (M, 3); Delaunay when `triangles` is None.
+    /// From rest points (N, 3) and optional triangles (M, 3); Delaunay when
+    /// `triangles` is None. Ctrl-C stops it (`KeyboardInterrupt`), as it does `grid`.
     #[new]
     #[pyo3(signature = (rest, triangles, bending))]
     fn new(
@@ -25,17 +26,18 @@ impl TemplateCore {
     ) -> PyResult<Self> {
         let rest = points(&rest, "points")?;
         let triangles = triangles.map(|t| triangle_list(&t, rest.len())).transpose()?;
-        let inner = run(py, move || match triangles {
-            Some(t) => Template::new(rest, t, bending),
-            None => Template::from_points(rest, bending),
+        let inner = run_stoppable(py, move |stop| match triangles {
+            Some(t) => Template::new_with_stop(rest, t, bending, stop),
+            None => Template::from_points_with_stop(rest, bending, stop),
         })?;
         Ok(Self { inner })
     }
 
-    /// A flat rows x cols grid of width x height metres.
+    /// A flat rows x cols grid of width x height metres (seconds at a
+    /// million particles: without the GIL, and Ctrl-C stops it).
     #[staticmethod]
     fn grid(py: Python<'_>, rows: usize, cols: usize, width: f64, height: f64, bending: f64) -> PyResult<Self> {
-        let inner = run(py, || Template::grid(rows, cols, width, height, bending))?;
+        let inner = run_stoppable(py, |stop| Template::grid_with_stop(rows, cols, width, height, bending, stop))?;
         Ok(Self { inner })
     }
 
