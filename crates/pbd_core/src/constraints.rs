@@ -128,7 +128,7 @@ impl Constraints {
 
     /// [`Self::is_parallel`] with an explicit threshold on the mean group size.
     pub fn is_parallel_with(&self, threshold: usize) -> bool {
-        !self.groups.is_empty() && self.len() / self.groups.len() >= threshold && rayon::current_num_threads() > 1
+        !self.groups.is_empty() && self.len() / self.groups.len() >= threshold && parallel::global_pool_threads() > 1
     }
 
     /// One pass of eq. (2) over every constraint, group by group; on every
@@ -164,7 +164,7 @@ impl Constraints {
     pub fn project_packed(&self, x: &mut [Packed], passes: usize, threshold: usize) {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
         let ptr = SharedParticles::new(x);
-        let threads = if passes > 0 && self.is_parallel_with(threshold) { rayon::current_num_threads() } else { 1 };
+        let threads = if passes > 0 && self.is_parallel_with(threshold) { parallel::global_pool_threads() } else { 1 };
         let done = parallel::run_team(threads, |team| (0..passes).try_for_each(|_| self.project_chunks(ptr, team)));
         assert!(done.is_ok(), "nothing halts a projection team but a panic, which run_team re-raises");
     }

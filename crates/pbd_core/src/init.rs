@@ -103,6 +103,7 @@ fn min_bound_sq(blocks: &[Block], ri: &Vec3, li: &Vec3) -> f64 {
 /// thread), the same minimum as min g/sin up to rounding.
 pub fn max_depth_start(rest: &[Vec3], obs: &Observations, known: &KnownPoints) -> Result<Vec<Vec3>> {
     use rayon::prelude::*;
+    crate::parallel::use_global_pool();
     let (ids, rays) = (obs.ids(), obs.rays());
     let partners = blocks(rest, ids, rays, ids.len().div_ceil(MAX_PARTNERS).max(1));
     let depths: Vec<Option<f64>> = ids

@@ -68,6 +68,7 @@ pub mod tracker;
 pub use constraints::Constraints;
 pub use control::{ControlParams, GripperCommand, Patch, ShapeController};
 pub use error::{Error, Result};
+pub use parallel::global_pool_used;
 pub use quality::{fit_quality, FitQuality};
 pub use template::{Template, Vec3};
 pub use tracker::{KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};

@@ -15,9 +15,32 @@
 //! [`Halt`], so no thread is left waiting for one that will never arrive.
 
 use std::ops::Range;
-use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, PoisonError};
 use std::time::{Duration, Instant};
+
+/// Set before this process first touches rayon's global pool (whose first use
+/// starts its threads).
+static GLOBAL_POOL_USED: AtomicBool = AtomicBool::new(false);
+
+/// Whether this process may have started rayon's global pool. A process
+/// `fork()`ed after that inherits the pool's bookkeeping but not its threads,
+/// so a parallel call in the child would wait for them forever; a caller that
+/// forks (the sweep's process pool) checks this first.
+pub fn global_pool_used() -> bool {
+    GLOBAL_POOL_USED.load(Ordering::SeqCst)
+}
+
+/// Marks the global pool as used; call before every use of it.
+pub(crate) fn use_global_pool() {
+    GLOBAL_POOL_USED.store(true, Ordering::SeqCst);
+}
+
+/// The number of threads of rayon's global pool (marked as used first).
+pub(crate) fn global_pool_threads() -> usize {
+    use_global_pool();
+    rayon::current_num_threads()
+}
 
 /// How long a waiting thread spins on the generation before it goes to
 /// sleep. Measured on the 2-core development machine (10,000 particles, 100

@@ -435,7 +435,7 @@ impl Workspace {
         mode: Run,
     ) -> Result<TrackOutcome> {
         pack(&self.shape, &mut self.x);
-        let threads = if constraints.is_parallel() { rayon::current_num_threads() } else { 1 };
+        let threads = if constraints.is_parallel() { crate::parallel::global_pool_threads() } else { 1 };
         let state = LoopState {
             x: SharedParticles::new(&mut self.x),
             predicted: SharedParticles::new(&mut self.predicted),

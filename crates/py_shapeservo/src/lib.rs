@@ -26,5 +26,13 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(control::rigid_fit, m)?)?;
     m.add_function(wrap_pyfunction!(control::pose_error, m)?)?;
     m.add_function(wrap_pyfunction!(control::from_pose_error, m)?)?;
+    m.add_function(wrap_pyfunction!(global_pool_used, m)?)?;
     Ok(())
+}
+
+/// Whether this process may have started the core's thread pool (rayon's global pool); a
+/// process forked after that would hang in its first parallel call, so forking callers check it.
+#[pyfunction]
+fn global_pool_used() -> bool {
+    pbd_core::global_pool_used()
 }

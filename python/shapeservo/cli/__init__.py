@@ -11,8 +11,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 from types import ModuleType
+from typing import Any
 
-from shapeservo import __version__
 from shapeservo.cli import (
     calibrate,
     calibrate_handeye,
@@ -67,12 +67,25 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
         return super()._get_help_string(action)
 
 
+class _Version(argparse.Action):
+    """``--version``: prints the core's version (imported only then: building the parser stays cheap)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, *args: Any) -> None:
+        from shapeservo._core import __version__
+
+        print(f"shapeservo {__version__}")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand of :data:`COMMANDS`."""
     parser = argparse.ArgumentParser(
         prog="shapeservo", description=_DESCRIPTION, epilog=_EPILOG, formatter_class=_HelpFormatter
     )
-    parser.add_argument("--version", action="version", version=f"shapeservo {__version__}")
+    parser.add_argument("--version", action=_Version, help="show the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for cmd in COMMANDS:
         p = sub.add_parser(

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from shapeservo.viz import Recorder, open_recorder
+if TYPE_CHECKING:
+    from shapeservo.viz import Recorder
 
 __all__ = ["add_recording_arguments", "recorder_from_args"]
 
@@ -28,6 +30,8 @@ def add_recording_arguments(p: argparse.ArgumentParser, *, video: bool, overwrit
 
 def recorder_from_args(args: argparse.Namespace, *, fps: float, video: str | None = None) -> Recorder:
     """The recorder for the parsed options; refuses an unwritable or existing output path now."""
+    from shapeservo.viz import open_recorder
+
     return open_recorder(
         record=args.record,
         view=args.view,

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 NAME = "calibrate-handeye"
 HELP = "hand-eye calibration from ChArUco/chessboard views and robot poses (writes world_from_camera or ee_from_camera)"
@@ -40,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _poses(path: str, robot: str | None, n: int) -> list[np.ndarray]:
+    import numpy as np
+
     from shapeservo._load import read_json
     from shapeservo.errors import InputError
     from shapeservo.robots import Arm
@@ -63,6 +67,7 @@ def _poses(path: str, robot: str | None, n: int) -> list[np.ndarray]:
 
 def run(args: argparse.Namespace) -> int:
     import cv2
+    import numpy as np
 
     from shapeservo._io import check_output
     from shapeservo.calibration import Board, load_camera

@@ -7,15 +7,13 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from shapeservo._io import atomic_file, check_output
-from shapeservo._load import read_npz
-from shapeservo._validate import float_array, id_array
 from shapeservo.cli._recording import add_recording_arguments, recorder_from_args
 from shapeservo.errors import InputError, RunError
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from shapeservo.perception import TrackRun
     from shapeservo.template import Template
 
@@ -114,6 +112,8 @@ def _fps(args: argparse.Namespace) -> float:
 
 def _summary(result: TrackRun) -> None:
     """Prints the frame counts; a run where no frame was tracked is a RunError (nothing is written)."""
+    import numpy as np
+
     bad = int((~result.ok).sum())
     print(
         f"{len(result.ok)} frames, {bad} flagged without a tracked shape; particles seen per frame: "
@@ -126,6 +126,10 @@ def _summary(result: TrackRun) -> None:
 
 def _patches(path: str, template: Template, source: str) -> tuple[np.ndarray, np.ndarray]:
     """The gripped particles of ``--patches``, checked against the template and the source's length."""
+    import numpy as np
+
+    from shapeservo._load import read_npz
+    from shapeservo._validate import float_array, id_array
     from shapeservo.perception import source_length
 
     data = read_npz(path, "patches file")

@@ -1,4 +1,9 @@
-"""The sweep driver: checks everything, runs what is missing on a backend, writes each run, then the summary."""
+"""The sweep driver: checks everything, runs what is missing on a backend, writes each run, then the summary.
+
+A finished sweep given again is answered from the files' metadata (:mod:`shapeservo.sweep.resume`)
+before anything heavy is imported: the modules that validate scenarios, run the loop, start
+workers or draw (pydantic, Pinocchio, the pool, matplotlib) are imported here only when needed.
+"""
 
 from __future__ import annotations
 
@@ -9,24 +14,27 @@ import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from shapeservo import __version__
 from shapeservo._io import atomic_file, json_clean, write_json
 from shapeservo.errors import InputError
-from shapeservo.sweep.plots import plot_sweep
-from shapeservo.sweep.pool import Backend, ProcessPool
-from shapeservo.sweep.run import RunFn, RunSpec, read_record, simulate_run, write_record
+from shapeservo.sweep.resume import OUTPUTS, finished_summary, write_manifest
 from shapeservo.sweep.spec import (
+    Combination,
     ScenarioSource,
     SetSpec,
     check_keys,
     combinations,
     parse_seeds,
     parse_set,
-    resolve_scenario,
+    read_scenario,
+    run_folder,
 )
 from shapeservo.sweep.summary import SweepSummary, summarise
+
+if TYPE_CHECKING:
+    from shapeservo.sweep.pool import Backend
+    from shapeservo.sweep.run import RunFn, RunSpec
 
 __all__ = ["plan", "sweep"]
 
@@ -35,16 +43,37 @@ def plan(
     scenario: str | Path, *, seeds: str | Sequence[int], sets: Sequence[str | SetSpec] = ()
 ) -> tuple[ScenarioSource, list[RunSpec]]:
     """Every run of a sweep, each combination validated: seeds outer, combinations inner."""
-    source = resolve_scenario(scenario)
+    grid = _grid(scenario, seeds, sets)
+    return grid.source, grid.validated()
+
+
+class _Grid:
+    """What a sweep is asked to run, parsed but not validated: enough to name every run's folder."""
+
+    def __init__(self, source: ScenarioSource, seeds: tuple[int, ...], sets: list[SetSpec]) -> None:
+        self.source, self.seeds, self.sets = source, seeds, sets
+        self.combinations = combinations(sets)
+
+    def folders(self) -> list[str]:
+        return [run_folder(combo, seed) for seed in self.seeds for combo in self.combinations]
+
+    def validated(self) -> list[RunSpec]:
+        """The runs, every key and combination checked by the scenario validator."""
+        from shapeservo.scenario import load_scenario
+        from shapeservo.sweep.run import RunSpec
+
+        load_scenario(self.source.source)  # the scenario itself must be valid before any override is looked at
+        check_keys(self.source, self.sets)
+        loaded: list[tuple[Combination, Any]] = [(c, self.source.load(c)) for c in self.combinations]
+        return [RunSpec(c, seed, scen, self.source.fingerprint) for seed in self.seeds for c, scen in loaded]
+
+
+def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str | SetSpec]) -> _Grid:
+    source = read_scenario(scenario)
     seed_list = parse_seeds(seeds) if isinstance(seeds, str) else tuple(int(s) for s in seeds)
     if not seed_list or any(s < 0 for s in seed_list) or len(set(seed_list)) != len(seed_list):
         raise InputError(f"seeds = {list(seed_list)} must be distinct non-negative integers, at least one")
-    set_specs = [parse_set(s) if isinstance(s, str) else s for s in sets]
-    check_keys(source, set_specs)
-    combos = combinations(set_specs)
-    loaded = [(combo, source.load(combo)) for combo in combos]
-    specs = [RunSpec(combo, seed, scen, source.fingerprint) for seed in seed_list for combo, scen in loaded]
-    return source, specs
+    return _Grid(source, seed_list, [parse_set(s) if isinstance(s, str) else s for s in sets])
 
 
 def _open_out(out: Path, source: ScenarioSource) -> None:
@@ -59,11 +88,14 @@ def _open_out(out: Path, source: ScenarioSource) -> None:
             )
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise InputError(f"{out} exists and is not a sweep folder (no sweep.json); give a new --out")
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_file(meta_path, overwrite=True) as tmp:
-        write_json(
-            tmp, {"scenario": source.source, "scenario_fingerprint": source.fingerprint, "shapeservo": __version__}
-        )
+    else:
+        from shapeservo._core import __version__
+
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_file(meta_path) as tmp:
+            write_json(
+                tmp, {"scenario": source.source, "scenario_fingerprint": source.fingerprint, "shapeservo": __version__}
+            )
 
 
 @contextmanager
@@ -101,6 +133,8 @@ def _sigterm_stops() -> Iterator[None]:
 
 def _finished(out: Path, spec: RunSpec) -> dict[str, Any] | None:
     """The run's result.json data if it is done, else ``None``; refuses a run made from another scenario."""
+    from shapeservo.sweep.run import read_record
+
     data = read_record(out, spec.folder)
     if data is not None and data.get("sweep", {}).get("scenario_fingerprint") != spec.fingerprint:
         raise InputError(f"{out / spec.folder} was made from another scenario; give a new --out")
@@ -108,7 +142,12 @@ def _finished(out: Path, spec: RunSpec) -> dict[str, Any] | None:
 
 
 def _make_backend(workers: int | None, ray: bool | str, timeout_s: float | None, run_fn: RunFn) -> Backend:
+    """``--workers 1``: in this process; more: a process pool; ``ray``: Ray."""
+    from shapeservo.sweep.pool import InProcess, ProcessPool, default_workers
+
     if ray is False:
+        if (default_workers() if workers is None else workers) == 1:
+            return InProcess(timeout_s=timeout_s, run_fn=run_fn)
         return ProcessPool(workers, timeout_s=timeout_s, run_fn=run_fn)
     from shapeservo.sweep.ray_backend import RayBackend, import_ray
 
@@ -117,7 +156,19 @@ def _make_backend(workers: int | None, ray: bool | str, timeout_s: float | None,
 
 
 def _execute(out: Path, todo: list[RunSpec], backend: Backend, *, total: int, failed: int, progress: bool) -> None:
-    """Runs ``todo`` and writes each record as it arrives; the bar shows done, failed (``failed`` before) and ETA."""
+    """Runs ``todo`` and writes each record as it arrives; the bar shows done, failed (``failed`` before) and ETA.
+
+    A process pool's workers are started first (forked before this process has any other thread);
+    while they compute, the figure's modules are imported here (:func:`~shapeservo.sweep.plots.prefetch`).
+    """
+    from shapeservo.sweep.plots import prefetch
+    from shapeservo.sweep.pool import InProcess, ProcessPool
+    from shapeservo.sweep.run import write_record
+
+    if todo and isinstance(backend, ProcessPool):
+        backend.start()
+    if todo and not isinstance(backend, InProcess):
+        prefetch()
     from tqdm import tqdm
 
     with tqdm(total=total, initial=total - len(todo), unit="run", disable=not progress, file=sys.stderr) as bar:
@@ -140,23 +191,35 @@ def sweep(
     ray: bool | str = False,
     timeout_s: float | None = None,
     progress: bool = True,
-    run_fn: RunFn = simulate_run,
+    run_fn: RunFn | None = None,
     backend: Backend | None = None,
 ) -> SweepSummary:
     """Runs every combination of ``sets`` (``"control.lam=0.2,0.3"``) for every seed; returns the summary table.
 
-    Resumable: runs whose folder ``out/runs/<combination>/seed-N`` exists are not run again.
-    ``ray``: ``False`` a local process pool of ``workers`` (default: the cores); ``True`` Ray
-    (a running cluster, else a local one); a string, the address of a Ray cluster.
-    ``timeout_s`` bounds each run (recorded as failed with reason ``timeout``).
+    Resumable: runs whose folder ``out/runs/<combination>/seed-N`` exists are not run again; a
+    finished sweep whose files are as its summary left them is answered from summary.json.
+    ``ray``: ``False`` a local process pool of ``workers`` (default: the cores; 1: the runs in
+    this process); ``True`` Ray (a running cluster, else a local one); a string, the address of
+    a Ray cluster. ``timeout_s`` bounds each run (recorded as failed with reason ``timeout``).
+    ``run_fn`` (default :func:`~shapeservo.sweep.run.simulate_run`) computes one run.
     """
     if timeout_s is not None and not timeout_s > 0:
         raise InputError(f"timeout = {timeout_s} s must be > 0")
     if workers is not None and workers < 1:
         raise InputError(f"workers = {workers} must be >= 1")
-    source, specs = plan(scenario, seeds=seeds, sets=sets)
-    out_dir = Path(out)
-    runner = backend if backend is not None else _make_backend(workers, ray, timeout_s, run_fn)
+    grid, out_dir = _grid(scenario, seeds, sets), Path(out)
+    up_to_date = finished_summary(out_dir, grid.source.fingerprint, grid.folders())
+    if up_to_date is not None:
+        if progress:
+            print(f"{len(grid.folders())} runs: all already done, the summary is up to date", file=sys.stderr)
+        return up_to_date
+    source, specs = grid.source, grid.validated()
+    if backend is not None:
+        runner = backend
+    else:
+        from shapeservo.sweep.run import simulate_run
+
+        runner = _make_backend(workers, ray, timeout_s, run_fn or simulate_run)
     _open_out(out_dir, source)
     finished = [_finished(out_dir, s) for s in specs]
     todo = [s for s, d in zip(specs, finished, strict=True) if d is None]
@@ -174,7 +237,10 @@ def sweep(
 
 
 def write_summary(out: Path, source: ScenarioSource, specs: Sequence[RunSpec]) -> SweepSummary:
-    """Reads every run's result.json back and writes summary.json, summary.csv, summary.md and sweep.png."""
+    """Reads every run's result.json back and writes summary.json, summary.csv, summary.md and sweep.png
+    (unless they hold this summary already), then records what they were made from (``.summary-inputs.json``)."""
+    from shapeservo.sweep.run import read_record
+
     records: dict[str, list[tuple[int, dict[str, Any]]]] = {}
     for spec in sorted(specs, key=lambda s: s.seed):
         data = read_record(out, spec.folder)
@@ -185,13 +251,16 @@ def write_summary(out: Path, source: ScenarioSource, specs: Sequence[RunSpec]) -
     ordered = {label: records[label] for label in labels}
     summary = summarise(source.source, sorted({s.seed for s in specs}), ordered)
     if not _unchanged(out, summary):  # a resumed, finished sweep recomputes nothing, the figure included
+        from shapeservo.sweep.plots import plot_sweep
+
         summary.write(out)
         plot_sweep(summary, ordered, out / "sweep.png")
+    write_manifest(out, [s.folder for s in specs])
     return summary
 
 
 def _unchanged(out: Path, summary: SweepSummary) -> bool:
     """Whether every output exists and summary.json already holds this summary."""
-    if not all((out / f).is_file() for f in ("summary.json", "summary.csv", "summary.md", "sweep.png")):
+    if not all((out / f).is_file() for f in OUTPUTS):
         return False
     return bool(json.loads((out / "summary.json").read_text()) == json.loads(json.dumps(json_clean(summary.to_dict()))))

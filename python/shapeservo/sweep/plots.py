@@ -1,17 +1,39 @@
 """``sweep.png``: per combination the median max servo error against the iteration with its quartile band,
-and the success rates with their 95 % Wilson intervals."""
+and the success rates with their 95 % Wilson intervals.
+
+Drawn on a bare ``matplotlib.figure.Figure`` (the Agg canvas, no pyplot), with plain-text log tick
+labels (mathtext's parser costs a fifth of a second to build) and margins computed from the label
+lengths instead of ``tight_layout`` (which lays every text out once more): the figure is the one
+step of a sweep that waits for every run, so it is kept to a drawing and a PNG.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from shapeservo._io import atomic_file
-from shapeservo.plots import _plt
 from shapeservo.sweep.summary import Records, SweepSummary
 
-__all__ = ["error_curves", "plot_sweep"]
+__all__ = ["error_curves", "plot_sweep", "prefetch"]
+
+_CHAR_IN = 0.058  # the mean width of a 7 pt character (inches), for the margin of the rate panel's labels
+
+
+def prefetch() -> None:
+    """Imports matplotlib in a background thread (while the runs compute elsewhere), so that the figure
+    at the end of a sweep does not wait for it; an import error surfaces again when drawing."""
+    threading.Thread(target=_import_matplotlib, name="shapeservo-plot-imports", daemon=True).start()
+
+
+def _import_matplotlib() -> None:
+    with contextlib.suppress(ImportError):  # reported by plot_sweep
+        import matplotlib.backends.backend_agg
+        import matplotlib.figure  # noqa: F401
 
 
 def error_curves(runs: Records, label: str) -> np.ndarray:
@@ -28,12 +50,28 @@ def error_curves(runs: Records, label: str) -> np.ndarray:
     return np.array([c + [c[-1]] * (n - len(c)) for c in curves], dtype=np.float64)
 
 
+def _axes(fig: Any, labels: list[str]) -> tuple[Any, Any]:
+    """The two panels side by side, the gap between them wide enough for the rate panel's labels."""
+    width, height = fig.get_size_inches()
+    left, right, bottom, top = 0.75, 0.2, 0.6, 0.75  # inches: tick labels and axis labels, titles
+    gap = 0.35 + _CHAR_IN * max((len(label) for label in labels), default=0)
+    panel = (width - left - right - gap) / 2
+    rect = [bottom / height, (height - bottom - top) / height]
+    ax_err = fig.add_axes([left / width, rect[0], panel / width, rect[1]])
+    ax_rate = fig.add_axes([(left + panel + gap) / width, rect[0], panel / width, rect[1]])
+    return ax_err, ax_rate
+
+
 def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
     """Writes the two-panel figure atomically to ``path``."""
-    plt = _plt()
+    import matplotlib
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import LogFormatter
+
     rows = summary.rows
-    fig, (ax_err, ax_rate) = plt.subplots(1, 2, figsize=(12, 0.9 + max(3.6, 0.35 * len(rows))))
-    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(1, len(rows))))
+    fig = Figure(figsize=(12, 0.9 + max(3.6, 0.35 * len(rows))))
+    ax_err, ax_rate = _axes(fig, [r.combination for r in rows])
+    colours = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.9, max(1, len(rows))))
     for row, colour in zip(rows, colours, strict=True):
         curves = error_curves(runs, row.combination)
         if curves.size == 0:
@@ -43,9 +81,11 @@ def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
         ax_err.plot(k, med, color=colour, label=row.combination)
         ax_err.fill_between(k, q1, q3, color=colour, alpha=0.2, linewidth=0)
     ax_err.set(xlabel="iteration", ylabel="max servo error (mm)", yscale="log", title="median and quartiles over seeds")
+    ax_err.yaxis.set_major_formatter(LogFormatter())
+    ax_err.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
     ax_err.grid(True, alpha=0.3)
     if len(rows) <= 12:
-        ax_err.legend(fontsize=7)
+        ax_err.legend(fontsize=7, loc="upper right")
     y = np.arange(len(rows))
     rate = np.array([r.success_rate for r in rows]) * 100
     err = np.array([[r.success_rate - r.success_ci95_low, r.success_ci95_high - r.success_rate] for r in rows]).T
@@ -56,8 +96,6 @@ def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
     ax_rate.invert_yaxis()
     ax_rate.grid(True, axis="x", alpha=0.3)
     fig.suptitle(f"{summary.scenario}: {len(summary.seeds)} seeds per combination")
-    fig.tight_layout()
     with atomic_file(path, overwrite=True) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+        fig.savefig(tmp, dpi=110, format="png")
     return path

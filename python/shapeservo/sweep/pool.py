@@ -1,8 +1,13 @@
-"""Where runs execute: the :class:`Backend` protocol and the default local process pool.
+"""Where runs execute: the :class:`Backend` protocol, the driver's own process and the local process pool.
 
 A backend takes the runs still to do and yields their records as they finish (any order);
 the driver writes each one. Leaving the iteration early (Ctrl-C, an error) stops the
 workers: runs in flight are lost, finished ones were already handed over.
+
+The pool's workers are forked from the driver when that is safe (:func:`fork_is_safe`), so
+they start in milliseconds with the loop's modules already imported, instead of each
+starting an interpreter and importing NumPy, OpenCV, pydantic and Pinocchio again (about a
+second of CPU per worker); otherwise they are spawned.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -20,7 +26,7 @@ from typing import Protocol
 
 from shapeservo.sweep.run import RunFn, RunRecord, RunSpec, crashed, execute, simulate_run
 
-__all__ = ["WORKER_ENV", "Backend", "ProcessPool", "default_workers"]
+__all__ = ["WORKER_ENV", "Backend", "InProcess", "ProcessPool", "default_workers", "fork_is_safe"]
 
 #: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP.
 WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
@@ -40,10 +46,37 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def fork_is_safe() -> bool:
+    """Whether this process may ``fork()`` pool workers: on a POSIX system, with no thread of its own
+    but the main one, and before the core's thread pool (rayon's) was ever used here.
+
+    A forked child has only the forking thread. A lock held by another Python thread at that
+    moment would stay held in the child, so no other Python thread may exist (the driver forks
+    before its progress bar and its import thread start). Rayon's pool keeps its threads in
+    bookkeeping the child inherits without the threads, so the child's first parallel call
+    would wait forever: :func:`shapeservo._core.global_pool_used` tells whether this process ever
+    touched it (the driver never does: validating scenarios is serial; a ``--workers 1`` sweep
+    earlier in the same Python session would have). The other native threads here, the
+    OpenBLAS servers of NumPy and OpenCV, stop themselves before a fork (``pthread_atfork``)
+    and start again on demand, in the parent and in the child.
+    """
+    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() != 1:
+        return False
+    from shapeservo import _core
+
+    return not _core.global_pool_used()
+
+
+def _ready() -> None:
+    """A no-op task: submitting one per worker makes the pool start its workers now."""
+
+
 def _init_worker() -> None:
-    """Pool worker start-up: Ctrl-C is the driver's to handle, the core runs single-threaded, and the
-    worker exits when the driver is gone (killed without its clean-up)."""
+    """Pool worker start-up: Ctrl-C and SIGTERM are the driver's to handle (a forked worker would inherit
+    the driver's SIGTERM handler), the core runs single-threaded, and the worker exits when the driver
+    is gone (killed without its clean-up)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     os.environ.update(WORKER_ENV)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
@@ -54,8 +87,25 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(1)
 
 
+class InProcess:
+    """``--workers 1``: the runs one after another in the driver's own process, no worker to start or feed.
+
+    This is one core doing the runs, as a serial script would. What it gives up against a pool
+    is the isolation: a run that kills the process (a crash in native code, the OOM killer)
+    ends the sweep there; a run that raises or times out is recorded as usual.
+    """
+
+    def __init__(self, *, timeout_s: float | None = None, run_fn: RunFn = simulate_run):
+        self.timeout_s = timeout_s
+        self.run_fn = run_fn
+
+    def results(self, specs: Iterable[RunSpec]) -> Iterator[RunRecord]:
+        for spec in specs:
+            yield execute(spec, self.timeout_s, self.run_fn)
+
+
 class ProcessPool:
-    """``workers`` spawned processes (``concurrent.futures.ProcessPoolExecutor``, spawn context).
+    """``workers`` processes (a ``ProcessPoolExecutor``): forked when :func:`fork_is_safe`, else spawned.
 
     At most ``workers`` runs are in flight, so a run whose worker dies (``BrokenProcessPool``) is
     one of them: every run that was in flight is re-run alone in a fresh pool, and the one that
@@ -66,14 +116,31 @@ class ProcessPool:
         self.workers = default_workers() if workers is None else int(workers)
         self.timeout_s = timeout_s
         self.run_fn = run_fn
+        self._started: ProcessPoolExecutor | None = None
+
+    def start(self) -> None:
+        """Starts the workers now (the driver calls it before it starts any thread of its own), so that
+        they can be forked and are ready when the first run is submitted; ``results`` uses them."""
+        if self._started is None:
+            self._started = self._new_pool()
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        method = "fork" if fork_is_safe() else "spawn"
+        if method == "fork":
+            import shapeservo.servo  # noqa: F401  (imported once here, inherited by every worker)
+        context = multiprocessing.get_context(method)
+        pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
+        with warnings.catch_warnings():  # Python >= 3.12 warns on any fork with native threads: see fork_is_safe
+            warnings.filterwarnings("ignore", message=r".*multi-threaded.*fork", category=DeprecationWarning)
+            for _ in range(self.workers):
+                pool.submit(_ready)
+        return pool
 
     def results(self, specs: Iterable[RunSpec]) -> Iterator[RunRecord]:
         todo: deque[RunSpec] = deque(specs)
         suspects: deque[RunSpec] = deque()
         while todo or suspects:
-            pool = ProcessPoolExecutor(
-                self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
-            )
+            pool, self._started = self._started or self._new_pool(), None
             try:
                 yield from self._drain(pool, todo, suspects)
             except BaseException:

@@ -18,13 +18,15 @@ import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
-from shapeservo.scenario import Scenario
-from shapeservo.sweep.spec import Combination
+from shapeservo.sweep.spec import Combination, run_folder
+
+if TYPE_CHECKING:
+    from shapeservo.scenario import Scenario
 
 __all__ = [
     "RunFn",
@@ -50,7 +52,7 @@ class RunSpec:
     @property
     def folder(self) -> str:
         """The run's folder relative to the sweep folder."""
-        return f"runs/{self.combination.name}/seed-{self.seed}"
+        return run_folder(self.combination, self.seed)
 
 
 @dataclass

@@ -8,6 +8,10 @@ with the combination named, never discovered half-way through a study.
 Values follow TOML rules (``tomllib`` on ``v = [VALUES]``): ``0.2`` is a float, ``3``
 an integer, ``true`` a boolean, ``"fsi"`` a string (quoted), ``[1, 10]`` an array;
 commas inside brackets or quotes do not split values.
+
+Reading the scenario document, parsing seeds and ``--set`` values and naming the run
+folders import nothing heavy (the resume of a finished sweep needs only these); the
+validator (pydantic, Pinocchio) is imported when a scenario is validated.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -31,7 +35,9 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from shapeservo.errors import InputError
-from shapeservo.scenario import Scenario, builtin_names, load_scenario
+
+if TYPE_CHECKING:
+    from shapeservo.scenario import Scenario
 
 __all__ = [
     "Combination",
@@ -40,7 +46,9 @@ __all__ = [
     "combinations",
     "parse_seeds",
     "parse_set",
+    "read_scenario",
     "resolve_scenario",
+    "run_folder",
 ]
 
 _RESERVED = {"seed": "use --seeds", "name": "a sweep keeps the scenario's name"}
@@ -146,6 +154,11 @@ class Combination:
         return out
 
 
+def run_folder(combination: Combination, seed: int) -> str:
+    """The folder of one run, relative to the sweep folder: ``runs/<combination>/seed-N``."""
+    return f"runs/{combination.name}/seed-{seed}"
+
+
 def combinations(sets: Sequence[SetSpec]) -> list[Combination]:
     """The cartesian product of the ``--set`` values, first key slowest; ``[Combination()]`` without sets."""
     keys = [s.key for s in sets]
@@ -176,6 +189,8 @@ class ScenarioSource:
 
     def load(self, combo: Combination) -> Scenario:
         """The validated scenario of ``combo``; a refused value names the combination."""
+        from shapeservo.scenario import load_scenario
+
         try:
             return load_scenario(self.source, overrides=combo.overrides())
         except InputError as exc:
@@ -194,7 +209,16 @@ def _leaves(table: Mapping[str, Any], prefix: str) -> list[str]:
 
 
 def resolve_scenario(name_or_path: str | Path) -> ScenarioSource:
-    """Reads a built-in scenario (by name) or a TOML file (by path) as a document; validates it unchanged."""
+    """:func:`read_scenario`, then the scenario validated unchanged (before any override is looked at)."""
+    from shapeservo.scenario import load_scenario
+
+    source = read_scenario(name_or_path)
+    load_scenario(source.source)
+    return source
+
+
+def read_scenario(name_or_path: str | Path) -> ScenarioSource:
+    """Reads a built-in scenario (by name) or a TOML file (by path) as a document, not validated."""
     src = str(name_or_path)
     path = Path(src)
     if src.endswith(".toml") or path.is_file():
@@ -202,15 +226,16 @@ def resolve_scenario(name_or_path: str | Path) -> ScenarioSource:
             raise InputError(f"scenario file not found: {src}")
         text = path.read_text()
         src = str(path.resolve())
-    elif src in builtin_names():
-        text = (resources.files("shapeservo") / "scenarios" / f"{src}.toml").read_text()
+    elif "/" not in src and (builtin := resources.files("shapeservo") / "scenarios" / f"{src}.toml").is_file():
+        text = builtin.read_text()
     else:
+        from shapeservo.scenario import builtin_names
+
         raise InputError(f"unknown built-in scenario {src!r}; available: {', '.join(builtin_names())}")
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"scenario {src}: invalid TOML: {exc}") from exc
-    load_scenario(src)  # the scenario itself must be valid before any override is looked at
     return ScenarioSource(src, document)
 
 
@@ -248,6 +273,8 @@ def check_keys(source: ScenarioSource, sets: Sequence[SetSpec]) -> None:
     Valid: a key of the scenario's document or of the schema (optional keys with defaults
     included), or one the validator accepts (e.g. ``rpy_deg`` of a pose given by ``position``).
     """
+    from shapeservo.scenario import load_scenario
+
     known = set(source.leaf_keys()) | set(schema_keys())
     for s in sets:
         if s.key in known:

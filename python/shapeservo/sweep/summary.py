@@ -15,11 +15,9 @@ import csv
 import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from shapeservo._io import atomic_file, write_json
 
@@ -79,6 +77,13 @@ class SweepSummary:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SweepSummary:
+        """The summary as :meth:`write` stored it in summary.json (``null`` read back as NaN)."""
+        floats = {f.name for f in fields(CombinationSummary) if f.type == "float"}
+        rows = [CombinationSummary(**_nan_for_null(row, floats)) for row in data["rows"]]
+        return cls(str(data["scenario"]), [int(s) for s in data["seeds"]], rows)
+
     def write(self, out_dir: Path) -> None:
         """summary.json, summary.csv and summary.md in ``out_dir`` (each replaced atomically)."""
         with atomic_file(out_dir / "summary.json", overwrite=True) as tmp:
@@ -124,18 +129,27 @@ class SweepSummary:
         return "\n".join(lines)
 
 
+def _nan_for_null(row: Mapping[str, Any], floats: set[str]) -> dict[str, Any]:
+    """A row of summary.json with its ``null`` numbers back as NaN (``json_clean`` wrote NaN as ``null``)."""
+    return {k: math.nan if v is None and k in floats else v for k, v in row.items()}
+
+
 def _num(x: float, digits: int) -> str:
     """A table cell: the number, or ``-`` when there is none (not measured, no run with a result)."""
     return f"{x:.{digits}f}" if math.isfinite(x) else "-"
 
 
 def _median(values: Sequence[float | None]) -> float:
+    import numpy as np
+
     v = [x for x in values if x is not None and math.isfinite(x)]
     return float(np.median(v)) if v else math.nan
 
 
 def summarise_combination(label: str, runs: Sequence[tuple[int, Mapping[str, Any]]]) -> CombinationSummary:
     """One row from the result.json data of one combination's runs."""
+    import numpy as np
+
     results = [d for _, d in runs if "final_max_servo_error_mm" in d]
     failures = [
         {"seed": seed, "reason": d["sweep"]["reason"], "message": d["sweep"]["message"]}
