@@ -11,7 +11,7 @@ import json
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,6 +33,7 @@ from shapeservo.sweep.spec import (
 from shapeservo.sweep.summary import SweepSummary, summarise
 
 if TYPE_CHECKING:
+    from shapeservo.sweep.drawer import Drawer
     from shapeservo.sweep.pool import Backend
     from shapeservo.sweep.run import RunFn, RunSpec
 
@@ -141,12 +142,23 @@ def _finished(out: Path, spec: RunSpec) -> dict[str, Any] | None:
     return data
 
 
-def _make_backend(workers: int | None, ray: bool | str, timeout_s: float | None, run_fn: RunFn) -> Backend:
-    """``--workers 1``: in this process; more: a process pool; ``ray``: Ray."""
-    from shapeservo.sweep.pool import InProcess, ProcessPool, default_workers
+def _in_process(workers: int | None, ray: bool | str, backend: Backend | None) -> bool:
+    """Whether the runs execute in this process (``--workers 1``)."""
+    from shapeservo.sweep.pool import InProcess, default_workers
 
+    if backend is not None:
+        return isinstance(backend, InProcess)
+    return ray is False and (default_workers() if workers is None else workers) == 1
+
+
+def _make_backend(workers: int | None, ray: bool | str, timeout_s: float | None, run_fn: RunFn | None) -> Backend:
+    """``--workers 1``: in this process; more: a process pool; ``ray``: Ray."""
+    from shapeservo.sweep.pool import InProcess, ProcessPool
+    from shapeservo.sweep.run import simulate_run
+
+    run_fn = run_fn or simulate_run
     if ray is False:
-        if (default_workers() if workers is None else workers) == 1:
+        if _in_process(workers, ray, None):
             return InProcess(timeout_s=timeout_s, run_fn=run_fn)
         return ProcessPool(workers, timeout_s=timeout_s, run_fn=run_fn)
     from shapeservo.sweep.ray_backend import RayBackend, import_ray
@@ -158,17 +170,13 @@ def _make_backend(workers: int | None, ray: bool | str, timeout_s: float | None,
 def _execute(out: Path, todo: list[RunSpec], backend: Backend, *, total: int, failed: int, progress: bool) -> None:
     """Runs ``todo`` and writes each record as it arrives; the bar shows done, failed (``failed`` before) and ETA.
 
-    A process pool's workers are started first (forked before this process has any other thread);
-    while they compute, the figure's modules are imported here (:func:`~shapeservo.sweep.plots.prefetch`).
+    A process pool's workers are started first, before the bar's thread (so that they can be forked).
     """
-    from shapeservo.sweep.plots import prefetch
-    from shapeservo.sweep.pool import InProcess, ProcessPool
+    from shapeservo.sweep.pool import ProcessPool
     from shapeservo.sweep.run import write_record
 
     if todo and isinstance(backend, ProcessPool):
         backend.start()
-    if todo and not isinstance(backend, InProcess):
-        prefetch()
     from tqdm import tqdm
 
     with tqdm(total=total, initial=total - len(todo), unit="run", disable=not progress, file=sys.stderr) as bar:
@@ -213,32 +221,52 @@ def sweep(
         if progress:
             print(f"{len(grid.folders())} runs: all already done, the summary is up to date", file=sys.stderr)
         return up_to_date
-    source, specs = grid.source, grid.validated()
-    if backend is not None:
-        runner = backend
-    else:
-        from shapeservo.sweep.run import simulate_run
+    from shapeservo.sweep.drawer import Drawer, prefetch
+    from shapeservo.sweep.pool import fork_is_safe
 
-        runner = _make_backend(workers, ray, timeout_s, run_fn or simulate_run)
-    _open_out(out_dir, source)
-    finished = [_finished(out_dir, s) for s in specs]
+    elsewhere = not _in_process(workers, ray, backend)  # the runs: in other processes, this one mostly waits
+    drawer = Drawer() if elsewhere and fork_is_safe() else None  # imports matplotlib on an idle core now
+    if elsewhere and drawer is None:
+        prefetch()
+    try:
+        make_runner = (
+            (lambda: backend) if backend is not None else lambda: _make_backend(workers, ray, timeout_s, run_fn)
+        )
+        return _full(grid, out_dir, make_runner, drawer=drawer, progress=progress)
+    finally:
+        if drawer is not None:
+            drawer.close()
+
+
+def _full(
+    grid: _Grid, out: Path, make_runner: Callable[[], Backend], *, drawer: Drawer | None, progress: bool
+) -> SweepSummary:
+    """The sweep's full path: validate, run what is missing, then the summary (drawn by ``drawer`` if given)."""
+    source, specs = grid.source, grid.validated()
+    runner = make_runner()
+    _open_out(out, source)
+    finished = [_finished(out, s) for s in specs]
     todo = [s for s, d in zip(specs, finished, strict=True) if d is None]
     failed = sum(d is not None and d["sweep"]["reason"] is not None for d in finished)
     if progress:
         print(f"{len(specs)} runs: {len(specs) - len(todo)} already done, {len(todo)} to run", file=sys.stderr)
     try:
         with _sigterm_stops():
-            _execute(out_dir, todo, runner, total=len(specs), failed=failed, progress=progress)
+            _execute(out, todo, runner, total=len(specs), failed=failed, progress=progress)
     except KeyboardInterrupt:
-        done = sum(_finished(out_dir, s) is not None for s in specs)
+        done = sum(_finished(out, s) is not None for s in specs)
         print(f"interrupted: {done} of {len(specs)} runs done; run the same command to resume", file=sys.stderr)
         raise
-    return write_summary(out_dir, source, specs)
+    return write_summary(out, source, specs, drawer=drawer)
 
 
-def write_summary(out: Path, source: ScenarioSource, specs: Sequence[RunSpec]) -> SweepSummary:
+def write_summary(
+    out: Path, source: ScenarioSource, specs: Sequence[RunSpec], *, drawer: Drawer | None = None
+) -> SweepSummary:
     """Reads every run's result.json back and writes summary.json, summary.csv, summary.md and sweep.png
-    (unless they hold this summary already), then records what they were made from (``.summary-inputs.json``)."""
+    (unless they hold this summary already; the figure through ``drawer`` if given), then records what
+    they were made from (``.summary-inputs.json``)."""
+    from shapeservo.sweep.plots import draw, error_curves
     from shapeservo.sweep.run import read_record
 
     records: dict[str, list[tuple[int, dict[str, Any]]]] = {}
@@ -251,10 +279,9 @@ def write_summary(out: Path, source: ScenarioSource, specs: Sequence[RunSpec]) -
     ordered = {label: records[label] for label in labels}
     summary = summarise(source.source, sorted({s.seed for s in specs}), ordered)
     if not _unchanged(out, summary):  # a resumed, finished sweep recomputes nothing, the figure included
-        from shapeservo.sweep.plots import plot_sweep
-
         summary.write(out)
-        plot_sweep(summary, ordered, out / "sweep.png")
+        curves = {label: error_curves(ordered, label) for label in labels}
+        (drawer.draw if drawer is not None else draw)(summary, curves, out / "sweep.png")
     write_manifest(out, [s.folder for s in specs])
     return summary
 

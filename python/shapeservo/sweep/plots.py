@@ -3,14 +3,14 @@ and the success rates with their 95 % Wilson intervals.
 
 Drawn on a bare ``matplotlib.figure.Figure`` (the Agg canvas, no pyplot), with plain-text log tick
 labels (mathtext's parser costs a fifth of a second to build) and margins computed from the label
-lengths instead of ``tight_layout`` (which lays every text out once more): the figure is the one
-step of a sweep that waits for every run, so it is kept to a drawing and a PNG.
+lengths instead of ``tight_layout`` (which lays every text out once more), no minor ticks on the
+log axis: the figure is the one step of a sweep that waits for every run, so it is kept to a
+drawing and a PNG (:mod:`~shapeservo.sweep.drawer` says where it is drawn).
 """
 
 from __future__ import annotations
 
-import contextlib
-import threading
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -19,21 +19,9 @@ import numpy as np
 from shapeservo._io import atomic_file
 from shapeservo.sweep.summary import Records, SweepSummary
 
-__all__ = ["error_curves", "plot_sweep", "prefetch"]
+__all__ = ["draw", "error_curves", "plot_sweep"]
 
 _CHAR_IN = 0.058  # the mean width of a 7 pt character (inches), for the margin of the rate panel's labels
-
-
-def prefetch() -> None:
-    """Imports matplotlib in a background thread (while the runs compute elsewhere), so that the figure
-    at the end of a sweep does not wait for it; an import error surfaces again when drawing."""
-    threading.Thread(target=_import_matplotlib, name="shapeservo-plot-imports", daemon=True).start()
-
-
-def _import_matplotlib() -> None:
-    with contextlib.suppress(ImportError):  # reported by plot_sweep
-        import matplotlib.backends.backend_agg
-        import matplotlib.figure  # noqa: F401
 
 
 def error_curves(runs: Records, label: str) -> np.ndarray:
@@ -64,16 +52,21 @@ def _axes(fig: Any, labels: list[str]) -> tuple[Any, Any]:
 
 def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
     """Writes the two-panel figure atomically to ``path``."""
+    return draw(summary, {row.combination: error_curves(runs, row.combination) for row in summary.rows}, path)
+
+
+def draw(summary: SweepSummary, error_curves_mm: Mapping[str, np.ndarray], path: Path) -> Path:
+    """:func:`plot_sweep` from each combination's :func:`error_curves` (what a drawing process is sent)."""
     import matplotlib
     from matplotlib.figure import Figure
-    from matplotlib.ticker import LogFormatter
+    from matplotlib.ticker import LogFormatter, NullLocator
 
     rows = summary.rows
     fig = Figure(figsize=(12, 0.9 + max(3.6, 0.35 * len(rows))))
     ax_err, ax_rate = _axes(fig, [r.combination for r in rows])
     colours = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.9, max(1, len(rows))))
     for row, colour in zip(rows, colours, strict=True):
-        curves = error_curves(runs, row.combination)
+        curves = error_curves_mm[row.combination]
         if curves.size == 0:
             continue
         k = np.arange(curves.shape[1])
@@ -82,7 +75,7 @@ def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
         ax_err.fill_between(k, q1, q3, color=colour, alpha=0.2, linewidth=0)
     ax_err.set(xlabel="iteration", ylabel="max servo error (mm)", yscale="log", title="median and quartiles over seeds")
     ax_err.yaxis.set_major_formatter(LogFormatter())
-    ax_err.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
+    ax_err.yaxis.set_minor_locator(NullLocator())  # the grid follows the decades; minor ticks cost a quarter
     ax_err.grid(True, alpha=0.3)
     if len(rows) <= 12:
         ax_err.legend(fontsize=7, loc="upper right")

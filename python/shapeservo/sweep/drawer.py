@@ -1,0 +1,87 @@
+"""Where sweep.png is drawn: in a process forked at the start of a sweep, else in the driver.
+
+Importing matplotlib costs about 0.3 s of CPU, as much as a couple of a4-sheet runs. While
+the driver imports and validates (one core busy, the others idle), a :class:`Drawer` process
+forked from it imports matplotlib on an idle core and then waits; at the end the driver sends
+it the summary and the error curves, and it draws and writes the figure. Where forking is
+not safe (:func:`~shapeservo.sweep.pool.fork_is_safe`) the driver imports matplotlib in a
+background thread while the runs compute elsewhere, and draws itself. ``--workers 1`` (the
+runs in the driver's process, one core) uses neither: it draws at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import signal
+import threading
+from collections.abc import Mapping
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from shapeservo.errors import InternalError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from shapeservo.sweep.summary import SweepSummary
+
+__all__ = ["Drawer", "prefetch"]
+
+
+def _import_matplotlib() -> None:
+    with contextlib.suppress(ImportError):  # reported when drawing
+        import matplotlib.backends.backend_agg
+        import matplotlib.figure  # noqa: F401
+
+
+def prefetch() -> None:
+    """Imports matplotlib in a background thread of this process (the runs compute elsewhere meanwhile)."""
+    threading.Thread(target=_import_matplotlib, name="shapeservo-plot-imports", daemon=True).start()
+
+
+def _serve(conn: Connection) -> None:
+    """The drawing process: imports matplotlib, then draws the one figure it is sent (or exits on EOF)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's; it ends this process
+    _import_matplotlib()
+    try:
+        summary, curves, path = conn.recv()
+    except EOFError:  # the driver finished without a figure to draw, or is gone
+        return
+    try:
+        from shapeservo.sweep.plots import draw
+
+        draw(summary, curves, path)
+        conn.send(None)
+    except Exception as exc:  # handed to the driver, which raises it
+        conn.send(f"{type(exc).__name__}: {exc}")
+
+
+class Drawer:
+    """A forked process that imports matplotlib now and draws sweep.png when asked (:meth:`draw`)."""
+
+    def __init__(self) -> None:
+        context = multiprocessing.get_context("fork")
+        self._conn, child = context.Pipe()
+        self._proc = context.Process(target=_serve, args=(child,), name="shapeservo-sweep-drawer", daemon=True)
+        self._proc.start()
+        child.close()
+
+    def draw(self, summary: SweepSummary, error_curves_mm: Mapping[str, np.ndarray], path: Path) -> None:
+        """Has the process write the figure to ``path``; raises what it raised."""
+        self._conn.send((summary, dict(error_curves_mm), path))
+        try:
+            error = self._conn.recv()
+        except EOFError:
+            error = "the drawing process died"
+        self.close()
+        if error is not None:
+            raise InternalError(f"drawing {path}: {error}")
+
+    def close(self) -> None:
+        """Ends the process: after :meth:`draw` it is exiting; without one (bad input, nothing to draw,
+        Ctrl-C) it may still be importing, and nothing of it is needed."""
+        self._conn.close()
+        self._proc.terminate()
+        self._proc.join()

@@ -1,0 +1,122 @@
+"""What a sweep starts and imports: a finished sweep given again imports nothing heavy and writes
+nothing; a changed study folder takes the full path; ``--workers 1`` runs in the driver's process
+with the pool's results; the pool forks only while the core's thread pool is unused.
+
+The sweeps here are a4-sheet cut to 10 iterations (about 0.2 s a run); the import checks run
+the command line in a fresh interpreter and read its ``sys.modules``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import untimed
+from shapeservo.sweep import InProcess, ProcessPool, RunSpec, sweep
+from shapeservo.sweep.resume import MANIFEST
+from shapeservo.sweep.run import RunOutput, simulate_run
+
+SEEDS = "0-2"
+SETS = ["iterations=10"]
+HEAVY = ("numpy", "pydantic", "pinocchio", "mujoco", "ray", "cv2", "matplotlib", "tqdm", "concurrent.futures.process")
+
+#: runs the command line in this interpreter, then prints the heavy modules it imported
+_CLI_THEN_MODULES = f"""
+import json, sys
+from shapeservo.cli import main
+code = main(sys.argv[1:])
+print(json.dumps({{"code": code, "heavy": sorted(m for m in {HEAVY!r} if m in sys.modules)}}))
+"""
+
+
+def cli_modules(*args: str) -> tuple[dict[str, Any], str]:
+    """The exit code and the heavy modules imported by ``shapeservo ARGS`` in a fresh interpreter; its stdout."""
+    done = subprocess.run(
+        [sys.executable, "-c", _CLI_THEN_MODULES, *args], capture_output=True, text=True, timeout=300, check=True
+    )
+    *printed, last = done.stdout.strip().splitlines()
+    return json.loads(last), "\n".join(printed)
+
+
+def sweep_args(out: Path, seeds: str = SEEDS) -> list[str]:
+    return ["sweep", "a4-sheet", "--seeds", seeds, *(a for s in SETS for a in ("--set", s)), "--out", str(out), "-q"]
+
+
+def files(out: Path) -> dict[str, int]:
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("startup") / "study"
+    sweep("a4-sheet", seeds=SEEDS, sets=SETS, out=out, workers=2, progress=False)
+    return out
+
+
+def test_a_finished_sweep_given_again_imports_nothing_heavy_and_writes_nothing(finished) -> None:
+    before = files(finished)
+    status, printed = cli_modules(*sweep_args(finished), "--workers", "2", "--ray")  # not even Ray is looked at
+    assert status == {"code": 0, "heavy": []}
+    assert files(finished) == before
+    summary = json.loads((finished / "summary.json").read_text())
+    row = summary["rows"][0]
+    assert f"{row['successes']}/{row['runs']} converged" in printed  # the summary, read back, is printed
+
+
+def test_a_changed_study_takes_the_full_path(finished, tmp_path) -> None:
+    out = tmp_path / "copy"
+    subprocess.run(["cp", "-a", str(finished), str(out)], check=True)
+    (out / "sweep.png").unlink()  # an output gone: the summary step runs again and draws it
+    status, _ = cli_modules(*sweep_args(out), "--workers", "2")
+    assert status["code"] == 0 and "pydantic" in status["heavy"] and (out / "sweep.png").is_file()
+    before = files(out)
+    status, _ = cli_modules(*sweep_args(out, "0-3"), "--workers", "2")  # one seed more: only it is run
+    after = files(out)
+    assert status["code"] == 0 and "runs/iterations=10/seed-3/result.json" in after
+    assert all(after[f] == t for f, t in before.items() if f.startswith("runs/"))
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert [folder for folder, _ in manifest["runs"]] == [f"runs/iterations=10/seed-{s}" for s in range(4)]
+
+
+def with_pid(spec: RunSpec) -> RunOutput:
+    """simulate_run, the result marked with the process that computed it."""
+    result, arrays = simulate_run(spec)
+    return {**result, "pid": os.getpid()}, arrays
+
+
+def results(out: Path) -> dict[str, dict[str, Any]]:
+    return {str(p.parent.relative_to(out)): json.loads(p.read_text()) for p in sorted(out.glob("runs/*/*/result.json"))}
+
+
+def test_one_worker_runs_in_this_process_with_the_pools_results(finished, tmp_path) -> None:
+    here = sweep("a4-sheet", seeds=SEEDS, sets=SETS, out=tmp_path / "w1", backend=InProcess(run_fn=with_pid))
+    pooled = sweep("a4-sheet", seeds=SEEDS, sets=SETS, out=tmp_path / "w2", backend=ProcessPool(2, run_fn=with_pid))
+    a, b = results(tmp_path / "w1"), results(tmp_path / "w2")
+    assert {d["pid"] for d in a.values()} == {os.getpid()}
+    assert os.getpid() not in {d["pid"] for d in b.values()}
+    strip = {k: {f: v for f, v in d.items() if f != "pid"} for k, d in a.items()}
+    assert untimed(strip) == untimed({k: {f: v for f, v in d.items() if f != "pid"} for k, d in b.items()})
+    assert untimed(strip) == untimed(results(finished))
+    assert untimed(here.to_dict()) == untimed(pooled.to_dict())
+
+
+_FORK_STATE = """
+import shapeservo.servo
+from shapeservo import _core
+from shapeservo.sweep.pool import fork_is_safe
+print(_core.global_pool_used(), fork_is_safe())
+from shapeservo.scenario import load_scenario
+from shapeservo.servo import simulate
+simulate(load_scenario("a4-sheet", overrides={"iterations": 2}), seed=0)
+print(_core.global_pool_used(), fork_is_safe())
+"""
+
+
+def test_the_pool_forks_only_before_the_core_used_its_threads() -> None:
+    done = subprocess.run([sys.executable, "-c", _FORK_STATE], capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout.split() == ["False", "True", "True", "False"]
