@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from shapeservo.errors import InternalError
+from shapeservo.sweep.pool import forking
 
 if TYPE_CHECKING:
     import numpy as np
@@ -59,13 +60,15 @@ def _serve(conn: Connection) -> None:
 
 
 class Drawer:
-    """A forked process that imports matplotlib now and draws sweep.png when asked (:meth:`draw`)."""
+    """A forked process that imports matplotlib now and draws sweep.png when asked (:meth:`draw`);
+    create it only where :func:`~shapeservo.sweep.pool.fork_is_safe`."""
 
     def __init__(self) -> None:
         context = multiprocessing.get_context("fork")
         self._conn, child = context.Pipe()
         self._proc = context.Process(target=_serve, args=(child,), name="shapeservo-sweep-drawer", daemon=True)
-        self._proc.start()
+        with forking():
+            self._proc.start()
         child.close()
 
     def draw(self, summary: SweepSummary, error_curves_mm: Mapping[str, np.ndarray], path: Path) -> None:

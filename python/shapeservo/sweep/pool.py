@@ -22,11 +22,12 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from typing import Protocol
 
 from shapeservo.sweep.run import RunFn, RunRecord, RunSpec, crashed, execute, simulate_run
 
-__all__ = ["WORKER_ENV", "Backend", "InProcess", "ProcessPool", "default_workers", "fork_is_safe"]
+__all__ = ["WORKER_ENV", "Backend", "InProcess", "ProcessPool", "default_workers", "fork_is_safe", "forking"]
 
 #: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP.
 WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
@@ -65,6 +66,15 @@ def fork_is_safe() -> bool:
     from shapeservo import _core
 
     return not _core.global_pool_used()
+
+
+@contextmanager
+def forking() -> Iterator[None]:
+    """Around a fork that :func:`fork_is_safe` allowed: Python >= 3.12 warns on any fork while native
+    threads exist (here the OpenBLAS servers, which handle it)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*multi-threaded.*fork", category=DeprecationWarning)
+        yield
 
 
 def _ready() -> None:
@@ -130,8 +140,7 @@ class ProcessPool:
             import shapeservo.servo  # noqa: F401  (imported once here, inherited by every worker)
         context = multiprocessing.get_context(method)
         pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
-        with warnings.catch_warnings():  # Python >= 3.12 warns on any fork with native threads: see fork_is_safe
-            warnings.filterwarnings("ignore", message=r".*multi-threaded.*fork", category=DeprecationWarning)
+        with forking():
             for _ in range(self.workers):
                 pool.submit(_ready)
         return pool
