@@ -4,6 +4,8 @@ Every writer in the package goes through these helpers: the work is written unde
 temporary sibling name (same file system, so the final ``os.replace`` is atomic) and
 renamed into place only when it is complete. A crash or Ctrl-C leaves at most a
 hidden ``.NAME.tmp-*`` sibling, never a folder that looks complete but is not.
+
+``shutil`` and ``tempfile`` are imported when a file is written, not when this module is.
 """
 
 from __future__ import annotations
@@ -11,8 +13,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -54,6 +54,9 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
 
     On an exception the temporary folder is removed and ``path`` is left as it was.
     """
+    import shutil
+    import tempfile
+
     final = check_output(path, overwrite=overwrite, kind="dir")
     try:
         final.absolute().parent.mkdir(parents=True, exist_ok=True)
@@ -71,6 +74,8 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
 @contextmanager
 def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
     """Yields a temporary file name beside ``path`` (same suffix); on a clean exit renames it to ``path``."""
+    import tempfile
+
     final = check_output(path, overwrite=overwrite, kind="file")
     try:
         final.absolute().parent.mkdir(parents=True, exist_ok=True)
@@ -89,6 +94,9 @@ def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
 
 def _replace(tmp: Path, final: Path) -> None:
     """Moves folder ``tmp`` to ``final``; an existing ``final`` (already cleared by check_output) goes first."""
+    import shutil
+    import tempfile
+
     if final.exists():
         trash = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.absolute().parent))
         os.replace(final, trash / final.name)

@@ -8,46 +8,44 @@ never a traceback); 130 interrupted by Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
-from shapeservo.cli import (
-    calibrate,
-    calibrate_handeye,
-    cell_keys,
-    cell_server,
-    demo,
-    eval_sft,
-    eval_tracking,
-    make_template,
-    servo,
-    simulate,
-    sweep,
-    track,
-    view,
-)
 from shapeservo.errors import InputError, ShapeServoError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
-#: The subcommands, in the order ``--help`` lists them. A new command is a module added here.
-COMMANDS: tuple[ModuleType, ...] = (
-    simulate,
-    sweep,
-    servo,
-    track,
-    view,
-    make_template,
-    calibrate,
-    calibrate_handeye,
-    cell_keys,
-    cell_server,
-    eval_sft,
-    eval_tracking,
-    demo,
+#: The subcommands' modules (``shapeservo.cli.<module>``; the command is the name with ``-`` for ``_``),
+#: in the order ``--help`` lists them. A new command is a module added here.
+_MODULES = (
+    "simulate",
+    "sweep",
+    "servo",
+    "track",
+    "view",
+    "make_template",
+    "calibrate",
+    "calibrate_handeye",
+    "cell_keys",
+    "cell_server",
+    "eval_sft",
+    "eval_tracking",
+    "demo",
 )
+
+
+def _command(module: str) -> ModuleType:
+    return importlib.import_module(f"shapeservo.cli.{module}")
+
+
+def __getattr__(name: str) -> Any:
+    if name == "COMMANDS":  # the command modules, imported when asked for (main imports only the one it runs)
+        return tuple(_command(m) for m in _MODULES)
+    raise AttributeError(f"module 'shapeservo.cli' has no attribute {name!r}")
+
 
 _DESCRIPTION = "Monocular visual shape tracking and servoing of deformable sheets (shapeservo)."
 
@@ -80,14 +78,14 @@ class _Version(argparse.Action):
         parser.exit()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand of :data:`COMMANDS`."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every subcommand of ``COMMANDS``, or only the command ``only``."""
     parser = argparse.ArgumentParser(
         prog="shapeservo", description=_DESCRIPTION, epilog=_EPILOG, formatter_class=_HelpFormatter
     )
     parser.add_argument("--version", action=_Version, help="show the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for cmd in COMMANDS:
+    for cmd in (_command(m) for m in _MODULES if only is None or m == only.replace("-", "_")):
         p = sub.add_parser(
             cmd.NAME,
             help=cmd.HELP,
@@ -101,8 +99,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs the command line; returns the exit code (see the module docs)."""
-    args = build_parser().parse_args(argv)
+    """Runs the command line; returns the exit code (see the module docs).
+
+    A command's module is imported only when it runs (or for ``--help``): ``shapeservo sweep``
+    resuming a finished study imports nothing of the other commands.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    named = argv[0] if argv and argv[0].replace("-", "_") in _MODULES else None
+    args = build_parser(only=named).parse_args(argv)
     try:
         return int(args.run(args))
     except InputError as exc:

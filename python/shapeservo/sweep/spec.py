@@ -25,7 +25,6 @@ import types
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +52,7 @@ __all__ = [
 
 _RESERVED = {"seed": "use --seeds", "name": "a sweep keeps the scenario's name"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
+_SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"  # the built-ins (a plain folder of the package)
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -226,7 +226,7 @@ def read_scenario(name_or_path: str | Path) -> ScenarioSource:
             raise InputError(f"scenario file not found: {src}")
         text = path.read_text()
         src = str(path.resolve())
-    elif "/" not in src and (builtin := resources.files("shapeservo") / "scenarios" / f"{src}.toml").is_file():
+    elif "/" not in src and (builtin := _SCENARIOS / f"{src}.toml").is_file():
         text = builtin.read_text()
     else:
         from shapeservo.scenario import builtin_names
