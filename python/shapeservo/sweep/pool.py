@@ -100,7 +100,8 @@ def _exit_with_parent(parent: int) -> None:
 class InProcess:
     """``--workers 1``: the runs one after another in the driver's own process, no worker to start or feed.
 
-    This is one core doing the runs, as a serial script would. What it gives up against a pool
+    This is what a serial script would do (the core keeps its own threading, which gives the same
+    results bit for bit as a single-threaded worker's). What it gives up against a pool
     is the isolation: a run that kills the process (a crash in native code, the OOM killer)
     ends the sweep there; a run that raises or times out is recorded as usual.
     """
