@@ -13,7 +13,9 @@ On a loaded machine the wall times measure the neighbours; the CPU times do not.
 splits each sweep's CPU time into the runs' own (the ``cpu_s`` every result.json records,
 summed: R) and the rest (F: interpreter, imports, workers' start, writing, summary, figure),
 and prints what they predict for an idle machine, counting all of F as serial (a lower bound:
-part of F overlaps with the runs): (F1 + R1) / (FN + RN / N).
+part of F overlaps with the runs): (F1 + R1) / (FN + RN / N). The "cores used" column (CPU
+over wall) shows how much of the machine a sweep got: when N workers get no more than one
+process did, the machine is saturated and the wall-time speedup says nothing about the code.
 """
 
 from __future__ import annotations
@@ -103,10 +105,11 @@ def main() -> None:
     print(f"shapeservo sweep {' '.join(common)}  ({a.repeats} repeat(s), {os.cpu_count()} cores)")
     before, after = (f"{x[0]:.2f} {x[1]:.2f}" for x in (load_before, load_after))
     print(f"load average before {before}, after {after}")
-    print("| workers | wall (s, median) | all runs | CPU, all processes (s, median) |")
-    print("|---|---:|---|---:|")
+    print("| workers | wall (s, median) | all runs | CPU, all processes (s, median) | cores used (CPU / wall) |")
+    print("|---|---:|---|---:|---:|")
     for k, v in times.items():
-        print(f"| {k} | {med[k]:.2f} | {', '.join(f'{x:.2f}' for x in v)} | {statistics.median(cpu[k]):.2f} |")
+        c = statistics.median(cpu[k])
+        print(f"| {k} | {med[k]:.2f} | {', '.join(f'{x:.2f}' for x in v)} | {c:.2f} | {c / med[k]:.2f} |")
     print(f"speedup {n} workers / 1: {med['1'] / med[n]:.2f}x")
     print(f"resume / first ({n} workers): {100 * med['resume'] / med[n]:.1f} %")
     print(f"results of 1 and {n} workers identical (timing fields aside): {bool(same['same'][0])}")
