@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from conftest import untimed
 from shapeservo.sweep import InProcess, ProcessPool, RunSpec, sweep
@@ -120,3 +121,17 @@ print(_core.global_pool_used(), fork_is_safe())
 def test_the_pool_forks_only_before_the_core_used_its_threads() -> None:
     done = subprocess.run([sys.executable, "-c", _FORK_STATE], capture_output=True, text=True, timeout=120, check=True)
     assert done.stdout.split() == ["False", "True", "True", "False"]
+
+
+def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished, tmp_path) -> None:
+    from shapeservo.errors import RunError
+    from shapeservo.sweep.drawer import Drawer
+    from shapeservo.sweep.summary import SweepSummary
+
+    summary = SweepSummary.from_dict(json.loads((finished / "summary.json").read_text()))
+    curves = {row.combination: np.array([[100.0, 10.0, 1.0]]) for row in summary.rows}
+    Drawer().draw(summary, curves, tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(RunError, match=r"drawing .*cannot write"):
+        Drawer().draw(summary, curves, tmp_path / "a-file" / "sweep.png")

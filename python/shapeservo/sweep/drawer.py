@@ -20,7 +20,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from shapeservo.errors import InternalError
+from shapeservo.errors import RunError
 from shapeservo.sweep.pool import forking
 
 if TYPE_CHECKING:
@@ -80,7 +80,7 @@ class Drawer:
             error = "the drawing process died"
         self.close()
         if error is not None:
-            raise InternalError(f"drawing {path}: {error}")
+            raise RunError(f"drawing {path}: {error}")
 
     def close(self) -> None:
         """Ends the process: after :meth:`draw` it is exiting; without one (bad input, nothing to draw,
