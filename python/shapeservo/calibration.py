@@ -14,6 +14,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._camera_file import read_file_storage
 from shapeservo._io import atomic_file, write_json
@@ -187,7 +188,7 @@ class Calibration:
 
 
 def calibrate(
-    images: Sequence[object], board: Board, *, names: Sequence[str] | None = None, free_k3: bool = False
+    images: Sequence[str | Path | ArrayLike], board: Board, *, names: Sequence[str] | None = None, free_k3: bool = False
 ) -> Calibration:
     """Calibrates from views of the board (arrays or image paths); views without the board are refused.
 
@@ -206,7 +207,7 @@ def calibrate(
     obj_pts, img_pts, used, rejected = [], [], [], []
     size: tuple[int, int] | None = None
     for name, item in zip(names, images, strict=True):
-        img: object
+        img: ArrayLike | None
         if isinstance(item, (str, Path)):
             img = cv2.imread(str(item), cv2.IMREAD_GRAYSCALE)
             if img is None:
@@ -237,7 +238,7 @@ def calibrate(
 
 
 def render_board_view(
-    board: Board, K: np.ndarray, size: tuple[int, int], rvec: object, tvec: object, *, ppm: float = 4000.0
+    board: Board, K: np.ndarray, size: tuple[int, int], rvec: ArrayLike, tvec: ArrayLike, *, ppm: float = 4000.0
 ) -> np.ndarray:
     """A pinhole image of the board (its top-left inner corner at the pose's origin), gray background."""
     tex = board.image(ppm)

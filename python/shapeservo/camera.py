@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from os import PathLike
+from pathlib import Path
 from typing import cast
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
-from shapeservo._validate import FloatArray, float_array, integer, points
+from shapeservo._validate import BoolArray, FloatArray, float_array, integer, points
 from shapeservo.errors import InputError
 
 _DIST_LENGTHS = (4, 5, 8, 12, 14)
@@ -30,7 +33,7 @@ class Camera:
         size: (width, height) in pixels, or None when unknown.
     """
 
-    def __init__(self, K: object, dist: object | None = None, size: tuple[int, int] | None = None) -> None:
+    def __init__(self, K: ArrayLike, dist: ArrayLike | None = None, size: tuple[int, int] | None = None) -> None:
         k = float_array("K", K, (3, 3))
         if abs(np.linalg.det(k)) < 1e-12 or k[0, 0] <= 0 or k[1, 1] <= 0:
             raise InputError(f"K is singular or has non-positive focal lengths: {k.tolist()}")
@@ -64,32 +67,33 @@ class Camera:
         K = [[f_px, 0.0, width / 2.0], [0.0, f_px, height / 2.0], [0.0, 0.0, 1.0]]
         return cls(K, size=(width, height))
 
-    def save(self, path: object) -> object:
+    def save(self, path: str | PathLike[str]) -> Path:
         """Writes an OpenCV-compatible camera file (.yaml/.yml/.xml via cv2.FileStorage, or .json).
 
         Keys: camera_matrix, distortion_coefficients, image_width, image_height.
         """
         from shapeservo.calibration import save_camera
 
-        return save_camera(self, path)  # type: ignore[arg-type]
+        return save_camera(self, path)
 
     @classmethod
-    def load(cls, path: object) -> Camera:
+    def load(cls, path: str | PathLike[str]) -> Camera:
         """Reads a camera file written by :meth:`save` or by OpenCV's calibration tools."""
         from shapeservo.calibration import load_camera
 
-        return load_camera(path)  # type: ignore[arg-type]
+        return load_camera(path)
 
     def __repr__(self) -> str:
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         distorted = self.dist is not None
         return f"Camera(fx={fx:.1f}, fy={fy:.1f}, cx={cx:.1f}, cy={cy:.1f}, dist={distorted}, size={self.size})"
 
-    def normalized(self, pixels: object) -> FloatArray:
+    def normalized(self, pixels: ArrayLike) -> FloatArray:
         """Undistorted normalized image coordinates (N, 2) of pixels (N, 2)."""
         px = float_array("pixels", pixels, (None, 2))
         if self.dist is None:
-            return px @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+            xy: FloatArray = px @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+            return xy
         far = np.flatnonzero(np.abs(px - self.K[:2, 2]).max(axis=1, initial=0.0) > MAX_DISTORTED_OFFSET_PX)
         if far.size:  # the distortion polynomial has no meaningful inverse there (undistortPoints returns 0 or NaN)
             raise InputError(
@@ -106,18 +110,20 @@ class Camera:
         """Lines of sight (N, 3) through already validated float64 pixels (N, 2), not normalised:
         K⁻¹ [u, v, 1]ᵀ (undistorted first when the camera has distortion). The tracker's fast path."""
         if self.dist is None:
-            return pixels @ self.K_inv[:, :2].T + self.K_inv[:, 2]
+            lines: FloatArray = pixels @ self.K_inv[:, :2].T + self.K_inv[:, 2]
+            return lines
         xy = self.normalized(pixels)
         return np.column_stack([xy, np.ones(len(xy))])
 
-    def rays(self, pixels: object) -> FloatArray:
+    def rays(self, pixels: ArrayLike) -> FloatArray:
         """Unit lines of sight (N, 3) in the camera frame through pixels (N, 2)."""
         xy = self.normalized(pixels)
         rays = np.column_stack([xy, np.ones(len(xy))])
         rays /= np.max(np.abs(rays), axis=1, keepdims=True)  # no overflow in the norm for huge pixels
-        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        unit: FloatArray = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        return unit
 
-    def project(self, points_camera: object) -> FloatArray:
+    def project(self, points_camera: ArrayLike) -> FloatArray:
         """Pixels (N, 2) of points (N, 3) given in the camera frame (metres).
 
         Raises ShapeServoError for points at or behind the camera (z <= 0).
@@ -129,16 +135,16 @@ class Camera:
         with np.errstate(over="ignore", invalid="ignore"):
             if self.dist is None:
                 uvw = p @ self.K.T
-                px = uvw[:, :2] / uvw[:, 2:]
+                px: FloatArray = uvw[:, :2] / uvw[:, 2:]
             else:
-                px, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
-                px = px.reshape(-1, 2).astype(np.float64)
+                projected, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
+                px = projected.reshape(-1, 2).astype(np.float64)
         bad = np.flatnonzero(~np.isfinite(px).all(axis=1))
         if bad.size:
             raise InputError(f"point {int(bad[0])} {p[bad[0]].tolist()} projects beyond the float64 range")
         return px
 
-    def in_image(self, pixels: object) -> np.ndarray:
+    def in_image(self, pixels: ArrayLike) -> BoolArray:
         """Boolean mask of the pixels inside the image (all True when the size is unknown)."""
         px = float_array("pixels", pixels, (None, 2))
         if self.size is None:

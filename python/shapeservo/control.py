@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._validate import MAX_COUNT, FloatArray, IntArray, id_array, integer, number, points, transforms
@@ -21,7 +22,7 @@ class Patch:
     points_ee: FloatArray
 
     @classmethod
-    def from_shape(cls, ids: object, shape: object, camera_from_ee: object) -> Patch:
+    def from_shape(cls, ids: ArrayLike, shape: ArrayLike, camera_from_ee: ArrayLike) -> Patch:
         """Records a grasp: the particles' coordinates in the end-effector frame."""
         poses = transforms("camera_from_ee", camera_from_ee)
         if len(poses) != 1:
@@ -69,7 +70,7 @@ class ShapeController:
     def __init__(
         self,
         template: Template,
-        patches: Sequence[Patch | tuple[object, object]],
+        patches: Sequence[Patch | tuple[ArrayLike, ArrayLike]],
         *,
         lam: float = 0.2,
         solver_iters: int = 1,
@@ -90,7 +91,7 @@ class ShapeController:
             max_step_rad=number("max_step_rad", max_step_rad),
         )
 
-    def step(self, tracked: object, desired: object, camera_from_ee: object) -> ControlStep:
+    def step(self, tracked: ArrayLike, desired: ArrayLike, camera_from_ee: ArrayLike) -> ControlStep:
         """One control step from the tracked and desired shapes and the grippers' poses (m, 4, 4)."""
         n = self.template.n
         poses = transforms("camera_from_ee", camera_from_ee)
@@ -104,7 +105,7 @@ class ShapeController:
         return out
 
 
-def checked_patches(template: Template, patches: Sequence[Patch | tuple[object, object]]) -> list[Patch]:
+def checked_patches(template: Template, patches: Sequence[Patch | tuple[ArrayLike, ArrayLike]]) -> list[Patch]:
     """The patches of a controller of ``template``, checked (at least one; each valid)."""
     if not isinstance(template, Template):
         raise InputError(f"template must be a shapeservo.Template, got {type(template).__name__}")
@@ -113,9 +114,9 @@ def checked_patches(template: Template, patches: Sequence[Patch | tuple[object, 
     return [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
 
 
-def _as_patch(index: int, patch: Patch | tuple[object, object], n: int) -> Patch:
-    ids: object
-    pts: object
+def _as_patch(index: int, patch: Patch | tuple[ArrayLike, ArrayLike], n: int) -> Patch:
+    ids: ArrayLike
+    pts: ArrayLike
     if isinstance(patch, Patch):
         ids, pts = patch.ids, patch.points_ee
     else:

@@ -11,6 +11,8 @@ from shapeservo._io import atomic_file
 from shapeservo.plots import COLUMN_IN, _plt, colour, paper_style
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
     from shapeservo.evaluation import MatchCountReport, Report
 
 __all__ = ["plot_match_counts", "plot_sft_frames"]
@@ -72,9 +74,9 @@ def plot_match_counts(report: MatchCountReport, path: str | Path, *, overwrite: 
         return _save(fig, path, overwrite=overwrite)
 
 
-def _save(fig: object, path: str | Path, *, overwrite: bool) -> Path:
+def _save(fig: Figure, path: str | Path, *, overwrite: bool) -> Path:
     plt = _plt()
     with atomic_file(path, overwrite=overwrite) as tmp:
-        fig.savefig(tmp)  # type: ignore[attr-defined]
+        fig.savefig(tmp)
     plt.close(fig)
     return Path(path)

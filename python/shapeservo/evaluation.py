@@ -359,7 +359,7 @@ def eval_tracking_matches(
     )
 
 
-def _check_sequence(frames: object, seed: object, max_curvature: object, *, min_frames: int = 1) -> None:
+def _check_sequence(frames: int, seed: int, max_curvature: float, *, min_frames: int = 1) -> None:
     """The arguments every synthetic evaluation shares: frames, seed and the final curvature (1/m)."""
     integer("frames", frames, min_frames, MAX_FRAMES)
     integer("seed", seed, 0)

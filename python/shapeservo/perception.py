@@ -10,14 +10,16 @@ diagonals of the four sub-pixel refined corners).
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from os import PathLike
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from shapeservo._validate import float_array, id_array, integer, real
+from shapeservo._validate import FloatArray, IntArray, float_array, id_array, integer, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, ShapeServoError, TrackingDivergedError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
@@ -56,7 +58,7 @@ class MatchResult:
         return len(self.ids) == 0
 
 
-def as_gray(image: object) -> np.ndarray:
+def as_gray(image: ArrayLike) -> NDArray[np.uint8]:
     """A 2D uint8 image from a gray (H, W) or (H, W, 1), BGR (H, W, 3) or BGRA (H, W, 4) array.
 
     Values are converted where their meaning is clear: uint8 as is, uint16 by its high byte, other
@@ -113,7 +115,7 @@ def quad_centres(corners: np.ndarray) -> np.ndarray:
     d2 = np.cross(h[:, 1], h[:, 3])
     x = np.cross(d1, d2)
     ok = np.abs(x[:, 2]) > 1e-12
-    out = c.mean(1)
+    out: FloatArray = c.mean(1)
     out[ok] = x[ok, :2] / x[ok, 2:]
     return out
 
@@ -165,13 +167,13 @@ class ArucoMatcher:
         self.last_corners = np.zeros((0, 4, 2))
 
     @classmethod
-    def for_template(cls, template: Template, spec: MarkerSpec, **kw: object) -> ArucoMatcher:
+    def for_template(cls, template: Template, spec: MarkerSpec, *, refine_win: int = 2) -> ArucoMatcher:
         from shapeservo.printable import check_spec
 
         check_spec(template, spec)
-        return cls(spec, **kw)  # type: ignore[arg-type]
+        return cls(spec, refine_win=refine_win)
 
-    def match(self, image: object) -> MatchResult:
+    def match(self, image: ArrayLike) -> MatchResult:
         """Detects the markers of one frame."""
         gray = as_gray(image)
         corners, marker_ids, _ = self.detector.detectMarkers(gray)
@@ -249,7 +251,7 @@ class KltMatcher:
         self._since = 0
         self.detections = 0
 
-    def match(self, image: object) -> MatchResult:
+    def match(self, image: ArrayLike) -> MatchResult:
         gray = as_gray(image)
         pyr = gray  # (OpenCV 5's Python binding takes images, not prebuilt pyramids)
         warnings: list[str] = []
@@ -299,7 +301,7 @@ class KltMatcher:
 # ------------------------------------------------------------------ templates from photos
 
 
-def refine_quads_by_edges(image: object, quads: np.ndarray, cells: int) -> np.ndarray:
+def refine_quads_by_edges(image: ArrayLike, quads: ArrayLike, cells: int) -> FloatArray:
     """Marker corners (k, 4, 2) re-estimated as intersections of lines fitted to the markers' outer edges.
 
     Along each side (its middle 70 %) the image is sampled across the edge, from inside the
@@ -316,7 +318,7 @@ def refine_quads_by_edges(image: object, quads: np.ndarray, cells: int) -> np.nd
     """
     gray = as_gray(image).astype(np.float32)
     q_all = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
-    out = q_all.copy()
+    out: FloatArray = q_all.copy()
     step = 0.2
     for m, q in enumerate(q_all):
         centre = q.mean(0)
@@ -391,7 +393,7 @@ class PhotoTemplate:
 
 
 def template_from_photo(
-    image: object,
+    image: ArrayLike,
     camera: Camera,
     *,
     marker_size_m: float,
@@ -444,7 +446,8 @@ def template_from_photo(
     def on_plane(pix: np.ndarray) -> np.ndarray:
         r = camera.rays(pix)
         t = -dist_plane / (r @ normal)
-        return r * t[:, None]
+        on: np.ndarray = r * t[:, None]
+        return on
 
     corners3 = on_plane(quads.reshape(-1, 2)).reshape(-1, 4, 3)
     sides = np.linalg.norm(np.roll(corners3, -1, axis=1) - corners3, axis=2)
@@ -559,7 +562,7 @@ class TrackRun:
     residual: np.ndarray
     iterations: np.ndarray
 
-    def save(self, path: object) -> None:
+    def save(self, path: str | PathLike[str]) -> None:
         np.savez(
             str(path),
             shapes=self.shapes,
@@ -572,7 +575,7 @@ class TrackRun:
         )
 
 
-def _known(ids: object | None, pts: object | None, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _known(ids: ArrayLike | None, pts: ArrayLike | None, n: int) -> tuple[IntArray | None, FloatArray | None]:
     """The gripped particles of :func:`track_frames`: ids (k,) and points (k, 3) or (frames, k, 3), checked once."""
     if ids is None or pts is None:
         if (ids is None) != (pts is None):
@@ -585,7 +588,7 @@ def _known(ids: object | None, pts: object | None, n: int) -> tuple[np.ndarray |
 
 
 def draw_overlay(
-    frame: np.ndarray, camera: Camera, template: Template, shape: np.ndarray | None, match: MatchResult | None
+    frame: ArrayLike, camera: Camera, template: Template, shape: np.ndarray | None, match: MatchResult | None
 ) -> np.ndarray:
     """BGR image: the reprojected mesh (blue) and the matched points (green)."""
     img = cv2.cvtColor(as_gray(frame), cv2.COLOR_GRAY2BGR)
@@ -609,14 +612,14 @@ def draw_overlay(
 
 
 def track_frames(
-    frames,  # iterable of (name, frame or None)
+    frames: Iterable[tuple[str, ArrayLike | None]],  # (name, frame or None)
     template: Template,
     camera: Camera,
     matcher: ArucoMatcher | KltMatcher,
     *,
     known_ids: np.ndarray | None = None,
     known_points: np.ndarray | None = None,
-    overlay: object | None = None,
+    overlay: str | PathLike[str] | None = None,
     fps: float = 30.0,
     progress: bool = False,
     total: int | None = None,

@@ -151,7 +151,8 @@ def plot_shapes(result: ServoResult, setup: ServoSetup, path: str | Path) -> Pat
     w_from_c = setup.scenario.world_from_camera
 
     def world_mm(x: np.ndarray) -> np.ndarray:
-        return (x @ w_from_c[:3, :3].T + w_from_c[:3, 3]) * 1e3
+        mm: np.ndarray = (x @ w_from_c[:3, :3].T + w_from_c[:3, 3]) * 1e3
+        return mm
 
     last = len(true) - 1
     picks = sorted({0, last // 3, (2 * last) // 3, last})

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._validate import FloatArray, id_array, points, transforms
@@ -97,10 +98,10 @@ class PredictiveController:
     def __init__(
         self,
         template: Template,
-        patches: Sequence[Patch | tuple[object, object]],
+        patches: Sequence[Patch | tuple[ArrayLike, ArrayLike]],
         *,
-        fixed_ids: object = (),
-        fixed_points: object = (),
+        fixed_ids: ArrayLike = (),
+        fixed_points: ArrayLike = (),
         params: PredictiveParams | None = None,
     ) -> None:
         self.template = template
@@ -121,7 +122,7 @@ class PredictiveController:
 
     # ------------------------------------------------------------------------------------------ the step
 
-    def step(self, tracked: object, desired: object, camera_from_ee: object) -> ControlStep:
+    def step(self, tracked: ArrayLike, desired: ArrayLike, camera_from_ee: ArrayLike) -> ControlStep:
         """One control step from the tracked and desired shapes and the grippers' poses (m, 4, 4)."""
         n = self.template.n
         x = points("tracked", tracked, n)

@@ -142,7 +142,8 @@ def _coverage(lo: float, n_cells: int, cell: float, start: int, count: int) -> n
     """(count, n_cells) area of pixel [start+i-0.5, start+i+0.5] inside cell j = [lo+j*cell, lo+(j+1)*cell]."""
     px = start + np.arange(count)[:, None]
     a = lo + np.arange(n_cells)[None, :] * cell
-    return np.clip(np.minimum(px + 0.5, a + cell) - np.maximum(px - 0.5, a), 0.0, None)
+    area: np.ndarray = np.clip(np.minimum(px + 0.5, a + cell) - np.maximum(px - 0.5, a), 0.0, None)
+    return area
 
 
 def render_sheet(

@@ -19,8 +19,9 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
-from shapeservo._validate import points
+from shapeservo._validate import BoolArray, FloatArray, points
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
 from shapeservo.printable import MarkerSpec, SheetLayout, render_sheet, sheet_layout
@@ -72,7 +73,8 @@ def _tps_weights(xy: np.ndarray, rest2: np.ndarray) -> np.ndarray:
     L[:n, n:] = P
     L[n:, :n] = P.T
     A = np.column_stack([u(q, p), np.ones(len(q)), q])  # (N, n + 3)
-    return np.linalg.solve(L.T, A.T).T[:, :n]
+    weights: np.ndarray = np.linalg.solve(L.T, A.T).T[:, :n]
+    return weights
 
 
 def _axis(lo: float, hi: float, knots: np.ndarray, step: float) -> np.ndarray:
@@ -153,18 +155,20 @@ class Renderer:
             return _tps_weights(np.asarray(xy, dtype=np.float64), rest2)
         return _barycentric_weights(np.asarray(xy, dtype=np.float64), rest2, self.template.triangles)
 
-    def surface(self, shape: object) -> np.ndarray:
+    def surface(self, shape: ArrayLike) -> FloatArray:
         """3D positions (N, 3) of the fine grid on a deformed shape (n, 3)."""
         s = points("shape", shape, self.template.n)
         if self._dense is not None:
-            return self._dense @ s
-        return np.einsum("nk,nkd->nd", self._w, s[self._idx])
+            dense: FloatArray = self._dense @ s
+            return dense
+        sparse: FloatArray = np.einsum("nk,nkd->nd", self._w, s[self._idx])
+        return sparse
 
     def render(
         self,
-        shape: object,
+        shape: ArrayLike,
         *,
-        occluders: Sequence[object] = (),
+        occluders: Sequence[ArrayLike] = (),
         occluder_gray: int = 30,
         noise_sigma: float = 0.0,
         blur_sigma: float = 0.0,
@@ -242,7 +246,7 @@ class Renderer:
             out = out + rng.normal(0.0, noise_sigma, out.shape)
         return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
-    def marker_visible(self, shape: object, occluders: Sequence[object] = ()) -> np.ndarray:
+    def marker_visible(self, shape: ArrayLike, occluders: Sequence[ArrayLike] = ()) -> BoolArray:
         """(n,) True where a particle's marker lies inside the image, faces the camera and no occluder covers it."""
         s = points("shape", shape, self.template.n)
         px = self.camera.project(s)

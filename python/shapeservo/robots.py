@@ -110,7 +110,7 @@ def _check_se3(matrix: ArrayLike, what: str) -> NDArray[np.float64]:
 def _det3(m: NDArray[np.float64]) -> float:
     """Determinant of a 3x3 matrix (scalar formula; avoids LAPACK call overhead)."""
     (a, b, c), (d, e, f), (g, h, i) = m.tolist()
-    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
 
 
 def _frozen(array: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -280,7 +280,8 @@ class Arm:
     @property
     def camera_from_base(self) -> NDArray[np.float64]:
         """4x4 pose of the robot base in the camera frame (a copy)."""
-        return self._camera_from_base.copy()
+        out: NDArray[np.float64] = self._camera_from_base.copy()
+        return out
 
     @camera_from_base.setter
     def camera_from_base(self, value: ArrayLike) -> None:
@@ -305,7 +306,8 @@ class Arm:
         qv = self._check_q(q, "q")
         pin.forwardKinematics(self._model, self._data, qv)
         base_from_ee = pin.updateFramePlacement(self._model, self._data, self._frame_id)
-        return self._camera_from_base @ base_from_ee.homogeneous
+        camera_from_ee: NDArray[np.float64] = self._camera_from_base @ base_from_ee.homogeneous
+        return camera_from_ee
 
     def ik(
         self,
@@ -392,7 +394,8 @@ class Arm:
     def _error_jacobian(self, q: NDArray[np.float64], ee_from_target: pin.SE3) -> NDArray[np.float64]:
         """Jacobian of ``log6(ee_from_target)`` with respect to ``q`` (6, nv)."""
         jac = pin.computeFrameJacobian(self._model, self._data, q, self._frame_id, pin.LOCAL)
-        return -pin.Jlog6(ee_from_target.inverse()) @ jac
+        out: NDArray[np.float64] = -pin.Jlog6(ee_from_target.inverse()) @ jac
+        return out
 
     def _step(
         self, jac: NDArray[np.float64], err: NDArray[np.float64], q: NDArray[np.float64], lam: float

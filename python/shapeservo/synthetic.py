@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import FloatArray, IntArray, choice, integer, points
 from shapeservo.camera import Camera
@@ -21,7 +22,7 @@ def default_camera() -> Camera:
     return Camera.pinhole(600.0, 640, 480)
 
 
-def cylinder_bend(rest: object, curvature: float, *, depth: float = 0.5) -> FloatArray:
+def cylinder_bend(rest: ArrayLike, curvature: float, *, depth: float = 0.5) -> FloatArray:
     """Rolls a flat rest shape (z = 0) around an axis parallel to y: an exact isometry.
 
     ``curvature`` is 1/radius in 1/m (0: flat; > 0 bends the sheet's x-ends away
@@ -87,7 +88,7 @@ def bend_sequence(
     return BendSequence(template, shapes, curvatures, patches)
 
 
-def rmse(a: object, b: object) -> float:
+def rmse(a: ArrayLike, b: ArrayLike) -> float:
     """Root mean square of the particle distances between two shapes, metres."""
     pa, pb = points("a", a), points("b", b)
     return float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))))

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._io import atomic_file
@@ -34,7 +35,7 @@ class Template:
         bending: β, the resistance to bending.
     """
 
-    def __init__(self, points: object, triangles: object | None = None, *, bending: float = 1.0) -> None:
+    def __init__(self, points: ArrayLike, triangles: ArrayLike | None = None, *, bending: float = 1.0) -> None:
         rest = _points_or_raise(points)
         tri = None if triangles is None else _triangles(triangles)
         self._core = _core.TemplateCore(rest, tri, number("bending (beta)", bending))
@@ -57,7 +58,7 @@ class Template:
 
     @classmethod
     def from_photo(
-        cls, image: object, camera: Camera, *, marker_size_m: float, dictionary: str, bending: float = 1.0
+        cls, image: ArrayLike, camera: Camera, *, marker_size_m: float, dictionary: str, bending: float = 1.0
     ) -> Template:
         """The rest shape of a flattened object from one photo of its ArUco markers.
 
@@ -146,7 +147,7 @@ class Template:
             raise InputError(f"{where}: {exc}") from exc
 
 
-def _points_or_raise(value: object) -> FloatArray:
+def _points_or_raise(value: ArrayLike) -> FloatArray:
     arr = points("points", value)
     if len(arr) < 3:
         raise InputError(f"a template needs at least 3 particles, got {len(arr)}")
@@ -159,7 +160,7 @@ def _points_or_raise(value: object) -> FloatArray:
     return arr
 
 
-def _triangles(value: object) -> IntArray:
+def _triangles(value: ArrayLike) -> IntArray:
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:

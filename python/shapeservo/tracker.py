@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -181,17 +180,17 @@ class ShapeTracker:
         """The stored (last tracked) shape (n, 3)."""
         return self._core.shape
 
-    def reset(self, shape: object) -> None:
+    def reset(self, shape: ArrayLike) -> None:
         """Replaces the stored shape, the warm start of the next :meth:`track`."""
         self._core.reset(points("shape", shape, self.template.n))
 
     def initialize(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> FloatArray:
         """Infers the shape from scratch (no previous shape), stores and returns it.
@@ -208,11 +207,11 @@ class ShapeTracker:
 
     def initialize_result(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> TrackResult:
         """As :meth:`initialize`, returning the iterations, residual and refinement too."""
@@ -222,11 +221,11 @@ class ShapeTracker:
 
     def track(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> TrackResult:
         """One frame of Algorithm 1, warm-started from the stored shape.
@@ -258,7 +257,7 @@ class ShapeTracker:
         )
 
     def _inputs(
-        self, pixels: object, ids: object, known_ids: object | None, known_points: object | None
+        self, pixels: ArrayLike, ids: ArrayLike, known_ids: ArrayLike | None, known_points: ArrayLike | None
     ) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
         n = self.template.n
         vis = id_array("ids", ids, n, unique=False)  # the core refuses repeated ids
@@ -275,10 +274,10 @@ class ShapeTracker:
         return vis, rays, kid, kpt
 
 
-def _empty(value: object) -> bool:
+def _empty(value: ArrayLike) -> bool:
     """Whether ``value`` holds no number (an empty list or array of any shape); False when numpy cannot tell."""
     try:
-        return bool(np.size(cast(ArrayLike, value)) == 0)
+        return bool(np.size(value) == 0)
     except (TypeError, ValueError):  # ragged nested lists
         return False
 

@@ -186,7 +186,8 @@ class _Still:
         self._shape = shape
 
     def shape(self) -> FloatArray:
-        return self._shape.copy()
+        out: FloatArray = self._shape.copy()
+        return out
 
 
 def _cameras(

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import FloatArray
 from shapeservo.errors import SafetyStopError
@@ -65,7 +66,7 @@ class RobotBackend(Protocol):
 
 
 def check_target(
-    q: Mapping[str, object], nq: Mapping[str, int], lower: Mapping[str, FloatArray], upper: Mapping[str, FloatArray]
+    q: Mapping[str, ArrayLike], nq: Mapping[str, int], lower: Mapping[str, FloatArray], upper: Mapping[str, FloatArray]
 ) -> dict[str, FloatArray]:
     """Checks a joint target against the arms' names, sizes and position limits; returns float arrays.
 

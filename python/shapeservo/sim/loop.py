@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import FloatArray
 from shapeservo.control import ControlStep
@@ -29,7 +30,7 @@ __all__ = ["Controller", "ServoStep", "StepOutcome", "max_dist_mm"]
 class Controller(Protocol):
     """A shape controller: the next gripper poses from the tracked and desired shapes."""
 
-    def step(self, tracked: object, desired: object, camera_from_ee: object) -> ControlStep: ...
+    def step(self, tracked: ArrayLike, desired: ArrayLike, camera_from_ee: ArrayLike) -> ControlStep: ...
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,9 @@ class StepOutcome:
 class ServoStep:
     """track -> control -> IK of every arm, from one frame's matches and the current joint angles."""
 
-    def __init__(self, setup: ServoSetup, *, tracker: ShapeTracker, controller: Controller, desired: FloatArray):
+    def __init__(
+        self, setup: ServoSetup, *, tracker: ShapeTracker, controller: Controller, desired: FloatArray
+    ) -> None:
         self.setup = setup
         self.tracker = tracker
         self.controller = controller

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import FloatArray, IntArray
 from shapeservo.sim.materials import Material
@@ -52,7 +53,7 @@ class SheetLayout:
         return out
 
 
-def _f(v: object) -> str:
+def _f(v: ArrayLike) -> str:
     return " ".join(f"{x:.12g}" for x in np.ravel(np.asarray(v, dtype=np.float64)))
 
 

@@ -33,9 +33,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray, float_array, id_array, points
@@ -44,6 +45,10 @@ from shapeservo.sim.mujoco_config import MujocoConfig, parse_mujoco_config
 from shapeservo.sim.mujoco_mjcf import SheetLayout, sheet_mjcf
 from shapeservo.sim.world import SettleInfo
 from shapeservo.template import Template
+
+if TYPE_CHECKING:
+    from shapeservo.camera import Camera
+    from shapeservo.scenario import WorldSpec
 
 __all__ = ["MujocoConfig", "MujocoWorld", "mujoco_equilibrium", "parse_mujoco_config"]
 
@@ -78,12 +83,12 @@ class MujocoWorld:
         self,
         *,
         template: Template,
-        camera_from_world: object,
-        start_shape: object,
+        camera_from_world: ArrayLike,
+        start_shape: ArrayLike,
         pinned_ids: Sequence[int] | IntArray,
         patch_groups: Sequence[Sequence[int] | IntArray],
-        config: object = None,
-        camera: object = None,
+        config: MujocoConfig | WorldSpec | None = None,
+        camera: Camera | None = None,
     ) -> None:
         self._mj = _import_mujoco()
         self.template = template
@@ -115,7 +120,7 @@ class MujocoWorld:
         """The current true shape (n, 3), camera frame, a copy."""
         return np.array(self._data.flexvert_xpos, dtype=np.float64)
 
-    def settle(self, known_points: object) -> SettleInfo:
+    def settle(self, known_points: ArrayLike) -> SettleInfo:
         """Ramps the patches to the poses fitted to ``known_points`` (``pinned_ids`` order) and runs to rest."""
         t0 = time.perf_counter()
         pts = points("known_points", known_points, len(self.pinned_ids))
@@ -142,7 +147,7 @@ class MujocoWorld:
         return parse_mujoco_config(table)
 
     @classmethod
-    def equilibrium(cls, *, known_points: object, **world_args: Any) -> FloatArray:
+    def equilibrium(cls, *, known_points: ArrayLike, **world_args: Any) -> FloatArray:
         """:func:`mujoco_equilibrium` with this class's constructor arguments (the engine protocol's hook)."""
         world_args.pop("camera", None)
         return mujoco_equilibrium(known_points=known_points, **world_args)
@@ -206,7 +211,7 @@ class MujocoWorld:
         return speed
 
 
-def _mujoco_config(config: object) -> MujocoConfig:
+def _mujoco_config(config: MujocoConfig | WorldSpec | None) -> MujocoConfig:
     """The MujocoConfig in ``config``: itself, the ``mujoco`` attribute of a scenario's world spec, or the defaults."""
     if config is None:
         return MujocoConfig()
@@ -267,12 +272,12 @@ def _patch_slots(
 def mujoco_equilibrium(
     *,
     template: Template,
-    camera_from_world: object,
-    start_shape: object,
+    camera_from_world: ArrayLike,
+    start_shape: ArrayLike,
     pinned_ids: Sequence[int] | IntArray,
     patch_groups: Sequence[Sequence[int] | IntArray],
-    known_points: object,
-    config: object = None,
+    known_points: ArrayLike,
+    config: MujocoConfig | WorldSpec | None = None,
     budget_factor: int = 20,
 ) -> FloatArray:
     """The MuJoCo equilibrium with the patches at ``known_points``, relaxed from ``start_shape``.

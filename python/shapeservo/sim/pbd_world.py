@@ -77,7 +77,8 @@ class PbdWorld:
     @property
     def shape(self) -> FloatArray:
         """The current true shape (n, 3), a copy."""
-        return self._shape.copy()
+        out: FloatArray = self._shape.copy()
+        return out
 
     def settle(self, known_points: FloatArray) -> SettleInfo:
         """Sets the pinned particles to ``known_points`` (``pinned_ids`` order) and relaxes to equilibrium."""

@@ -147,7 +147,8 @@ def _back_faces_camera(template: Template, camera: Camera, shape: FloatArray) ->
 
     def area(q: np.ndarray) -> np.ndarray:
         d1, d2 = q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]
-        return d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+        signed: np.ndarray = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+        return signed
 
     return bool(np.sum(np.sign(area(r)) != np.sign(area(p))) > len(tri) / 2)
 

@@ -62,7 +62,9 @@ class ProcessPool:
     breaks the pool while alone is recorded as ``crash``; the others complete normally.
     """
 
-    def __init__(self, workers: int | None = None, *, timeout_s: float | None = None, run_fn: RunFn = simulate_run):
+    def __init__(
+        self, workers: int | None = None, *, timeout_s: float | None = None, run_fn: RunFn = simulate_run
+    ) -> None:
         self.workers = default_workers() if workers is None else int(workers)
         self.timeout_s = timeout_s
         self.run_fn = run_fn

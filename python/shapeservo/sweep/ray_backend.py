@@ -95,7 +95,7 @@ class RayBackend:
         timeout_s: float | None = None,
         run_fn: RunFn = simulate_run,
         connect_timeout_s: float = CONNECT_TIMEOUT_S,
-    ):
+    ) -> None:
         self.address = address
         self.num_cpus = num_cpus
         self.timeout_s = timeout_s

@@ -7,17 +7,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import FloatArray
 from shapeservo.viz.records import ArmView, Frame, Scene
 
 if TYPE_CHECKING:
     from shapeservo.camera import Camera
+    from shapeservo.perception import MatchResult
     from shapeservo.robots import Arm
     from shapeservo.sim.perception import Observation, Perception
     from shapeservo.sim.records import IterationRecord
     from shapeservo.sim.setup import ServoSetup
     from shapeservo.template import Template
+    from shapeservo.tracker import TrackResult
 
 __all__ = ["arm_urdf", "record_frame", "scene_for_tracking", "scene_from_setup", "track_frame"]
 
@@ -145,18 +148,20 @@ def record_frame(
     )
 
 
-def track_frame(k: int, image: object, shape: FloatArray | None, match: object, result: object) -> Frame:
+def track_frame(
+    k: int, image: ArrayLike | None, shape: FloatArray | None, match: MatchResult | None, result: TrackResult | None
+) -> Frame:
     """One frame of ``track`` as a :class:`Frame`: the source image, the matches, the tracked shape."""
-    pixels = None if match is None else np.asarray(match.pixels)  # type: ignore[attr-defined]
+    pixels = None if match is None else np.asarray(match.pixels)
     scalars = {"tracking/matches": 0.0 if pixels is None else float(len(pixels))}
     if result is not None:
-        scalars["tracking/iterations"] = float(result.iterations)  # type: ignore[attr-defined]
-        scalars["tracking/residual_mm"] = float(result.residual) * 1e3  # type: ignore[attr-defined]
+        scalars["tracking/iterations"] = float(result.iterations)
+        scalars["tracking/residual_mm"] = float(result.residual) * 1e3
     return Frame(
         index=k,
         tracked=shape,
         image=None if image is None else np.asarray(image),
         pixels=pixels,
-        ids=None if match is None else np.asarray(match.ids),  # type: ignore[attr-defined]
+        ids=None if match is None else np.asarray(match.ids),
         scalars=scalars,
     )

@@ -50,7 +50,8 @@ class _OrthoView:
         self._offset = np.array([w / 2, h / 2 + 15]) - self._scale * (lo + hi) / 2
 
     def __call__(self, points: FloatArray) -> np.ndarray:
-        return np.rint(points @ self._axes.T * self._scale + self._offset).astype(np.int32)
+        px: np.ndarray = np.rint(points @ self._axes.T * self._scale + self._offset).astype(np.int32)
+        return px
 
 
 class VideoRecorder:
