@@ -24,10 +24,10 @@ from shapeservo.cell.build import Cell
 from shapeservo.desired import infer_branch
 from shapeservo.errors import CameraError, RobotLinkError, SafetyStopError, TrackingLostError
 from shapeservo.sim.loop import ServoStep, StepOutcome, max_dist_mm
+from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result
 from shapeservo.sim.perception import Observation
 from shapeservo.sim.records import IterationRecord, ServoResult
-from shapeservo.sim.run import _controller, _progress, _tracker
-from shapeservo.sim.start import Start, branch_notes
+from shapeservo.sim.start import Start
 from shapeservo.viz.records import Recorder
 
 __all__ = ["CellRun", "servo_cell"]
@@ -74,7 +74,7 @@ def _initial(cell: Cell) -> tuple[ServoStep, list[FloatArray], Start]:
     """As ``simulate`` starts: from-scratch SfT on still views of the desired and the current configuration,
     the buckle chosen by reprojection (:func:`shapeservo.desired.infer_branch`); a 3D goal is taken as is."""
     st, s = cell.setup, cell.setup.scenario
-    tracker = _tracker(st)
+    tracker = make_tracker(st)
     timeout = cell.spec.camera.frame_timeout_s
     pinned = st.pinned_ids
     keep_alive = cell.robot.robot.read  # a heartbeat per frame: the servers' watchdogs stay quiet
@@ -88,7 +88,7 @@ def _initial(cell: Cell) -> tuple[ServoStep, list[FloatArray], Start]:
     desired = st.desired_goal if des is None else des.shape
     assert desired is not None
     start = Start(desired, des, first)
-    return ServoStep(st, tracker=tracker, controller=_controller(st), desired=desired), qs, start
+    return ServoStep(st, tracker=tracker, controller=make_controller(st), desired=desired), qs, start
 
 
 def _errors(cell: Cell, out: StepOutcome, desired: FloatArray) -> tuple[float, float, FloatArray]:
@@ -134,7 +134,7 @@ def servo_cell(
     true_traj = [cell.sim.shape() if cell.sim else np.asarray(step.tracker.shape)]
     q_traj = [np.concatenate(qs)]
     stopped, message, converged, late, lost, lost_total = None, "", False, 0, 0, 0
-    bar = _progress(progress, n_iter, cell.spec.name)
+    bar = progress_bar(progress, n_iter, cell.spec.name)
     if recorder is not None:
         from shapeservo.viz.scene import record_frame, scene_from_setup
 
@@ -237,42 +237,24 @@ def _finish(
     message: str,
     late: int,
 ) -> CellRun:
-    st, desired = cell.setup, start.desired
     done = [r for r in records if r.completed]
-    n = st.true_template.n
-
-    def stack(rows: list[Any]) -> np.ndarray:
-        return np.stack(rows) if rows else np.empty((0, n, 3))
-
     if records and not records[-1].completed:  # the failed iteration repeats the last servo error
         last = done[-1].servo_error_mm if done else initial_err
         records[-1] = replace(records[-1], servo_error_mm=last)
-    trajectory = {
-        "true": np.stack(true_traj),
-        "tracked": stack([r.tracked for r in done]),
-        "predicted": stack([r.predicted for r in done]),
-        "q": np.stack(q_traj),
-        "desired_true": st.desired_shape,
-        "desired_inferred": np.asarray(desired),
-    }
-    result = ServoResult.from_records(
+    result = servo_result(
+        cell.setup,
         records,
-        scenario=cell.spec.name,
+        true=true_traj,
+        q=q_traj,
+        start=start,
+        initial_err=initial_err,
+        name=cell.spec.name,
         seed=cell.spec.seed,
         perception="camera",
         converged=converged,
-        initial_error_mm=initial_err,
-        desired_inference_error_mm=max_dist_mm(desired, st.desired_shape),
-        trajectory=trajectory,
         stopped=stopped,
         message=message,
     )
-    if not converged and stopped is None:
-        result.message = (
-            f"not converged after {result.iterations} iterations: final max servo error "
-            f"{result.final_max_servo_error_mm:.2f} mm > {st.scenario.tolerance_mm:g} mm"
-        )
-    branch_notes(result, start)
     rt = [t * 1e3 for link in cell.links for t in link.round_trip_s]
     commands = [vars(c) for c in cell.robot.log]
     return CellRun(result, commands, late, rt, errors_from="truth" if cell.sim else "tracking")

@@ -9,18 +9,16 @@ from typing import Any
 import numpy as np
 
 from shapeservo._validate import FloatArray
-from shapeservo.control import ShapeController
 from shapeservo.desired import infer_branch
 from shapeservo.errors import InputError, WorldError
-from shapeservo.predictive import PredictiveController, PredictiveParams
 from shapeservo.scenario import Scenario, load_scenario
-from shapeservo.sim.loop import Controller, ServoStep, StepOutcome, max_dist_mm
+from shapeservo.sim.loop import ServoStep, StepOutcome, max_dist_mm
+from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result
 from shapeservo.sim.perception import Perception, SyntheticPerception
 from shapeservo.sim.records import IterationRecord, ServoResult
 from shapeservo.sim.setup import ServoSetup, build_setup
-from shapeservo.sim.start import Start, branch_notes, infer_start
+from shapeservo.sim.start import infer_start
 from shapeservo.sim.world import World
-from shapeservo.tracker import ShapeTracker
 from shapeservo.viz.records import Recorder
 
 __all__ = ["make_perception", "simulate"]
@@ -46,36 +44,6 @@ def make_perception(st: ServoSetup, perception: str, *, detection_jitter_px: flo
         st.patch_groups,
         reference_shape=st.initial_shape,
         jitter_px=0.0 if detection_jitter_px is None else float(detection_jitter_px),
-    )
-
-
-def _tracker(st: ServoSetup) -> ShapeTracker:
-    tp = st.scenario.tracker
-    return ShapeTracker(
-        st.model_template,
-        st.camera,
-        max_iters=tp.max_iters,
-        solver_iters=tp.solver_iters,
-        eps=tp.eps,
-        damping=tp.damping,
-    )
-
-
-def _controller(st: ServoSetup) -> Controller:
-    c = st.scenario.control
-    if c.method == "predictive":
-        params = PredictiveParams(max_step_m=c.max_step_m, max_step_rad=c.max_step_rad, eps_c=c.eps_c)
-        return PredictiveController(
-            st.model_template, st.patches, fixed_ids=st.fixed_ids, fixed_points=st.fixed_points, params=params
-        )
-    return ShapeController(
-        st.model_template,
-        st.patches,
-        lam=c.lam,
-        solver_iters=c.solver_iters,
-        eps_c=c.eps_c,
-        max_step_m=c.max_step_m,
-        max_step_rad=c.max_step_rad,
     )
 
 
@@ -159,10 +127,10 @@ def _run(
     s = st.scenario
     rng = np.random.default_rng(seed)
     world = st.make_world()
-    tracker = _tracker(st)
+    tracker = make_tracker(st)
     start = infer_start(st, view, rng, tracker, world.shape)
     qs = [q.copy() for q in st.q_initial]
-    step = ServoStep(st, tracker=tracker, controller=_controller(st), desired=start.desired)
+    step = ServoStep(st, tracker=tracker, controller=make_controller(st), desired=start.desired)
     if recorder is not None:
         from shapeservo.viz.scene import record_frame, scene_from_setup
 
@@ -170,7 +138,7 @@ def _run(
     run = _Run(true=[world.shape])
     q_traj = [np.concatenate(qs)]
     initial_err = max_dist_mm(st.initial_shape, st.desired_shape)
-    bar = _progress(progress, n_iter, s.name)
+    bar = progress_bar(progress, n_iter, s.name)
     lo, hi = s.matches
     restart = False
     for k in range(n_iter):
@@ -211,7 +179,21 @@ def _run(
         bar.close()
     if recorder is not None:
         recorder.close()
-    return _result(st, run, seed, view.name, initial_err, start, q_traj)
+    return servo_result(
+        st,
+        run.records,
+        true=run.true,
+        q=q_traj,
+        start=start,
+        initial_err=initial_err,
+        name=s.name,
+        seed=seed,
+        perception=view.name,
+        converged=run.converged,
+        stopped=run.stopped,
+        message=run.message,
+        diverged=run.diverged,
+    )
 
 
 def _record(
@@ -265,57 +247,3 @@ def _done(rec: IterationRecord, err: float, info: Any, true: FloatArray, q: Floa
         true_after=true,
         q_after=q,
     )
-
-
-def _progress(on: bool, total: int, name: str) -> Any:
-    if not on:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=name, unit="it")
-
-
-def _result(
-    st: ServoSetup,
-    run: _Run,
-    seed: int,
-    perception: str,
-    initial_err: float,
-    start: Start,
-    q_traj: list[FloatArray],
-) -> ServoResult:
-    desired = start.desired
-    n_all = st.true_template.n
-    done = [r for r in run.records if r.completed]
-
-    def stack(rows: list[Any]) -> np.ndarray:
-        return np.stack(rows) if rows else np.empty((0, n_all, 3))
-
-    trajectory = {
-        "true": np.stack(run.true),
-        "tracked": stack([r.tracked for r in done]),
-        "predicted": stack([r.predicted for r in done]),
-        "q": np.stack(q_traj),
-        "desired_true": st.desired_shape,
-        "desired_inferred": np.asarray(desired),
-    }
-    result = ServoResult.from_records(
-        run.records,
-        scenario=st.scenario.name,
-        seed=seed,
-        perception=perception,
-        converged=run.converged,
-        initial_error_mm=initial_err,
-        desired_inference_error_mm=max_dist_mm(desired, st.desired_shape),
-        trajectory=trajectory,
-        tracking_diverged=run.diverged,
-        stopped=run.stopped,
-        message=run.message,
-    )
-    if not run.converged and (not result.message or run.diverged):
-        result.message = (result.message + "; " if result.message else "") + (
-            f"not converged after {result.iterations} iterations: final max servo error "
-            f"{result.final_max_servo_error_mm:.2f} mm > {st.scenario.tolerance_mm:g} mm"
-        )
-    branch_notes(result, start)
-    return result
