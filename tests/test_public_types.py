@@ -3,7 +3,9 @@
 Walks the public modules (no component starting with ``_``), each module's ``__all__`` (or its public
 names defined there), their functions, and the methods, properties and dataclass fields of their classes,
 and fails on a parameter or return without an annotation or annotated with a bare ``object`` (the whole
-annotation or a member of a union such as ``object | None``). ``object`` inside a container
+annotation or a member of a union such as ``object | None``), and on an ``np.ndarray`` without its dtype
+anywhere in an annotation (``NDArray[np.float64]``, ``IntArray``, ... say what the array holds;
+``NDArray[Any]`` says explicitly that any dtype is welcome). ``object`` inside a container
 (``dict[str, object]`` for JSON-like records, ``Callable[[], object]`` for a result that is ignored) is
 allowed: there it says "any value", which is what is meant. Dunder methods other than ``__init__`` and
 ``__call__`` are skipped (``__exit__(self, *exc: object)`` is the typeshed idiom).
@@ -19,6 +21,7 @@ from collections.abc import Callable, Iterator
 from types import ModuleType
 from typing import Any
 
+import numpy as np
 import shapeservo
 
 _CHECKED_DUNDERS = {"__init__", "__call__"}
@@ -46,6 +49,20 @@ def _is_bare_object(annotation: Any) -> bool:
     if not isinstance(annotation, str):
         return any(arg is object for arg in getattr(annotation, "__args__", ())) and _is_union(annotation)
     return _bare_in(ast.parse(annotation, mode="eval").body)
+
+
+def _bare_ndarray(annotation: Any) -> bool:
+    """``np.ndarray`` (or ``numpy.ndarray``) anywhere in a string annotation without type arguments."""
+    if annotation is np.ndarray:
+        return True
+    if not isinstance(annotation, str):
+        return False
+    tree = ast.parse(annotation, mode="eval")
+    subscripted = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Subscript)}
+    return any(
+        isinstance(n, ast.Attribute) and ast.unparse(n) in ("np.ndarray", "numpy.ndarray") and id(n) not in subscripted
+        for n in ast.walk(tree)
+    )
 
 
 def _is_union(annotation: Any) -> bool:
@@ -102,18 +119,20 @@ def _problems(qual: str, func: Callable[..., Any], bound: bool) -> list[str]:
     for p in params:
         if p.annotation is inspect.Parameter.empty:
             out.append(f"{qual}: parameter {p.name!r} has no annotation")
-        elif _is_bare_object(p.annotation):
+        elif _is_bare_object(p.annotation) or _bare_ndarray(p.annotation):
             out.append(f"{qual}: parameter {p.name!r} is annotated {p.annotation!r}")
     if sig.return_annotation is inspect.Signature.empty:
         out.append(f"{qual}: no return annotation")
-    elif _is_bare_object(sig.return_annotation):
+    elif _is_bare_object(sig.return_annotation) or _bare_ndarray(sig.return_annotation):
         out.append(f"{qual}: returns {sig.return_annotation!r}")
     return out
 
 
 def _field_problems(qual: str, cls: type) -> list[str]:
     hints = vars(cls).get("__annotations__", {})
-    return [f"{qual}.{name}: annotated {ann!r}" for name, ann in hints.items() if _is_bare_object(ann)]
+    return [
+        f"{qual}.{name}: annotated {ann!r}" for name, ann in hints.items() if _is_bare_object(ann) or _bare_ndarray(ann)
+    ]
 
 
 def _walk() -> tuple[int, list[str]]:
@@ -158,3 +177,7 @@ def test_the_checker_catches_what_it_must() -> None:
     for text in ("ArrayLike", "dict[str, object]", "Sequence[object]", "Callable[[], object]", "objects"):
         assert not _is_bare_object(text), text
     assert _is_bare_object(object) and _is_bare_object(object | None) and not _is_bare_object(int | None)
+    for text in ("np.ndarray", "np.ndarray | None", "dict[str, np.ndarray]", "tuple[numpy.ndarray, int]"):
+        assert _bare_ndarray(text), text
+    for text in ("NDArray[np.float64]", "np.ndarray[tuple[int], np.dtype[np.float64]]", "FloatArray", "NDArray[Any]"):
+        assert not _bare_ndarray(text), text

@@ -14,6 +14,7 @@ from shapeservo.errors import InputError
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+UInt8Array = NDArray[np.uint8]  # gray images, 0-255
 
 #: The largest count (iterations, passes) the Python API passes on to the core: what an int64 holds,
 #: so that no OverflowError escapes the binding (the Rust core caps budgets lower where it needs to).

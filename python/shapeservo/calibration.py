@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -19,9 +19,12 @@ from numpy.typing import ArrayLike
 from shapeservo._camera_file import read_file_storage
 from shapeservo._io import atomic_file, write_json
 from shapeservo._load import read_json, regular_file
-from shapeservo._validate import choice, integer, real
+from shapeservo._validate import FloatArray, UInt8Array, choice, integer, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike
 
 _YAML = (".yaml", ".yml", ".xml")
 
@@ -143,7 +146,7 @@ class Board:
             (self.cols, self.rows), self.square, self.marker, aruco_dictionary(self.dictionary)
         )
 
-    def image(self, ppm: float) -> np.ndarray:
+    def image(self, ppm: float) -> UInt8Array:
         """The board as printed, ``ppm`` pixels per metre, with a white margin of one square."""
         sq = round(self.square * ppm)
         if self.kind == "charuco":
@@ -151,9 +154,9 @@ class Board:
         else:
             r, c = np.indices((self.rows * sq, self.cols * sq)) // sq
             board = np.where((r + c) % 2 == 0, 0, 255).astype(np.uint8)
-        return cv2.copyMakeBorder(board, sq, sq, sq, sq, cv2.BORDER_CONSTANT, value=255)
+        return np.asarray(cv2.copyMakeBorder(board, sq, sq, sq, sq, cv2.BORDER_CONSTANT, value=255), np.uint8)
 
-    def detect(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def detect(self, gray: MatLike) -> tuple[FloatArray, FloatArray] | None:
         """(object points (k, 3), image points (k, 2)) of one view, or None when the board is not found."""
         if self.kind == "chessboard":
             pattern = (self.cols - 1, self.rows - 1)
@@ -238,8 +241,8 @@ def calibrate(
 
 
 def render_board_view(
-    board: Board, K: np.ndarray, size: tuple[int, int], rvec: ArrayLike, tvec: ArrayLike, *, ppm: float = 4000.0
-) -> np.ndarray:
+    board: Board, K: FloatArray, size: tuple[int, int], rvec: ArrayLike, tvec: ArrayLike, *, ppm: float = 4000.0
+) -> UInt8Array:
     """A pinhole image of the board (its top-left inner corner at the pose's origin), gray background."""
     tex = board.image(ppm)
     sq = round(board.square * ppm)
@@ -255,4 +258,4 @@ def render_board_view(
     big = cv2.warpPerspective(
         tex, up @ H, (size[0] * 2, size[1] * 2), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_CONSTANT, borderValue=90
     )
-    return cv2.resize(big, size, interpolation=cv2.INTER_AREA)
+    return np.asarray(cv2.resize(big, size, interpolation=cv2.INTER_AREA), np.uint8)

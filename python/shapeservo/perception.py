@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shapeservo._validate import FloatArray, IntArray, float_array, id_array, integer, real
+from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, float_array, id_array, integer, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, ShapeServoError, TrackingDivergedError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
@@ -44,10 +44,10 @@ class MatchResult:
         detected: (k,) True where the point comes from a marker detection, False where from KLT.
     """
 
-    ids: np.ndarray
-    pixels: np.ndarray
+    ids: IntArray
+    pixels: FloatArray
     warnings: tuple[str, ...] = ()
-    detected: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    detected: BoolArray = field(default_factory=lambda: np.zeros(0, bool))
 
     @property
     def n_seen(self) -> int:
@@ -107,7 +107,7 @@ def _as_uint8(img: np.ndarray) -> np.ndarray:
     raise InputError(f"a frame must hold integer or float pixels, got dtype {img.dtype}, shape {img.shape}")
 
 
-def quad_centres(corners: np.ndarray) -> np.ndarray:
+def quad_centres(corners: ArrayLike) -> FloatArray:
     """Intersection of the diagonals of quads (k, 4, 2): the projective centre of each marker."""
     c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
     h = np.concatenate([c, np.ones((len(c), 4, 1))], axis=2)
@@ -387,9 +387,9 @@ class PhotoTemplate:
     """
 
     template: Template
-    marker_ids: np.ndarray
+    marker_ids: IntArray
     spec: MarkerSpec
-    plane_normal: np.ndarray
+    plane_normal: FloatArray
 
 
 def template_from_photo(
@@ -554,13 +554,13 @@ def _video_frames(
 class TrackRun:
     """Per-frame output of :func:`track_frames` (F frames, n particles)."""
 
-    shapes: np.ndarray
-    n_seen: np.ndarray
-    ok: np.ndarray
+    shapes: FloatArray
+    n_seen: IntArray
+    ok: BoolArray
     flags: list[str]
     names: list[str]
-    residual: np.ndarray
-    iterations: np.ndarray
+    residual: FloatArray
+    iterations: IntArray
 
     def save(self, path: str | PathLike[str]) -> None:
         np.savez(
@@ -588,8 +588,8 @@ def _known(ids: ArrayLike | None, pts: ArrayLike | None, n: int) -> tuple[IntArr
 
 
 def draw_overlay(
-    frame: ArrayLike, camera: Camera, template: Template, shape: np.ndarray | None, match: MatchResult | None
-) -> np.ndarray:
+    frame: ArrayLike, camera: Camera, template: Template, shape: FloatArray | None, match: MatchResult | None
+) -> UInt8Array:
     """BGR image: the reprojected mesh (blue) and the matched points (green)."""
     img = cv2.cvtColor(as_gray(frame), cv2.COLOR_GRAY2BGR)
     if shape is not None and np.all(shape[:, 2] > 0):
@@ -608,7 +608,7 @@ def draw_overlay(
     if match is not None:
         for p in match.pixels:
             cv2.circle(img, (round(p[0]), round(p[1])), 3, (0, 255, 0), 1, cv2.LINE_AA)
-    return img
+    return np.asarray(img, np.uint8)
 
 
 def track_frames(
@@ -617,8 +617,8 @@ def track_frames(
     camera: Camera,
     matcher: ArucoMatcher | KltMatcher,
     *,
-    known_ids: np.ndarray | None = None,
-    known_points: np.ndarray | None = None,
+    known_ids: ArrayLike | None = None,
+    known_points: ArrayLike | None = None,
     overlay: str | PathLike[str] | None = None,
     fps: float = 30.0,
     progress: bool = False,

@@ -19,10 +19,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._io import atomic_file, check_output, write_json
 from shapeservo._load import read_json
-from shapeservo._validate import id_array, integer, real
+from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, integer, real
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
@@ -56,13 +57,13 @@ def smallest_dictionary(n: int, bits: int = 4) -> str:
     raise InputError(f"no {bits}x{bits} ArUco dictionary has {n} markers (at most 1000)")
 
 
-def marker_bits(dictionary: str, marker_id: int) -> np.ndarray:
+def marker_bits(dictionary: str, marker_id: int) -> UInt8Array:
     """The marker's cells including its one-cell black border, (b+2, b+2) uint8 0/255."""
     d = aruco_dictionary(dictionary)
     b = int(d.markerSize)
     if not 0 <= int(marker_id) < dictionary_size(dictionary):
         raise InputError(f"marker id {marker_id} is not in {dictionary} (0..{dictionary_size(dictionary) - 1})")
-    return cv2.aruco.generateImageMarker(d, int(marker_id), b + 2, borderBits=1)
+    return np.asarray(cv2.aruco.generateImageMarker(d, int(marker_id), b + 2, borderBits=1), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,7 @@ class MarkerSpec:
 
     dictionary: str
     marker_size: float
-    marker_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    marker_ids: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def id_to_particle(self) -> dict[int, int]:
         return {int(m): k for k, m in enumerate(self.marker_ids)}
@@ -124,7 +125,7 @@ class SheetLayout:
     width: float
     height: float
 
-    def texture_coords(self, xy: np.ndarray, ppm: float) -> np.ndarray:
+    def texture_coords(self, xy: ArrayLike, ppm: float) -> FloatArray:
         """Pixel coordinates (N, 2) in a sheet image of ``ppm`` pixels per metre of rest points (N, 2)."""
         return (np.asarray(xy, dtype=np.float64) - [self.x0, self.y0]) * ppm - 0.5
 
@@ -151,7 +152,7 @@ def render_sheet(
     spec: MarkerSpec,
     ppm: float,
     layout: SheetLayout | None = None,
-) -> tuple[np.ndarray, SheetLayout]:
+) -> tuple[UInt8Array, SheetLayout]:
     """The printed sheet as a grayscale uint8 image at ``ppm`` pixels per metre, and its layout.
 
     Each marker is drawn with exact box-filter antialiasing at its sub-pixel

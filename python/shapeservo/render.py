@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._validate import BoolArray, FloatArray, points
+from shapeservo._validate import BoolArray, FloatArray, UInt8Array, points
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
 from shapeservo.printable import MarkerSpec, SheetLayout, render_sheet, sheet_layout
@@ -148,7 +148,7 @@ class Renderer:
         i01, i10, i11 = i00 + 1, i00 + nx, i00 + nx + 1
         self.faces = np.concatenate([np.column_stack([i00, i01, i11]), np.column_stack([i00, i11, i10])])
 
-    def weights(self, xy: np.ndarray) -> np.ndarray:
+    def weights(self, xy: ArrayLike) -> FloatArray:
         """(N, n) weights placing rest-plane points (N, 2) on a shape, by the renderer's interpolation."""
         rest2 = self.template.rest[:, :2]
         if self.interpolation == "smooth":
@@ -173,7 +173,7 @@ class Renderer:
         noise_sigma: float = 0.0,
         blur_sigma: float = 0.0,
         rng: np.random.Generator | None = None,
-    ) -> np.ndarray:
+    ) -> UInt8Array:
         """The grayscale uint8 image (h, w) of the sheet on ``shape`` (camera frame, metres).
 
         Args:

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from shapeservo._validate import UInt8Array
 from shapeservo.errors import CameraError, InputError
 from shapeservo.sim.perception import Observation, average_frames
 from shapeservo.sim.rendered import RenderedView
@@ -29,7 +30,7 @@ __all__ = ["CameraPerception", "CaptureSource", "Frame", "FrameSource", "Rendere
 class Frame:
     """One image (2D uint8), when it was taken (``time.monotonic()``, s) and its name."""
 
-    image: np.ndarray
+    image: UInt8Array
     t: float
     name: str
 

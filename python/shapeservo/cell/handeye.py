@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
@@ -33,6 +33,9 @@ from shapeservo._validate import FloatArray
 from shapeservo.calibration import Board
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
+
+if TYPE_CHECKING:
+    from cv2.typing import MatLike
 
 __all__ = ["BoardView", "HandEye", "board_view", "calibrate_handeye", "load_handeye", "solve_handeye"]
 
@@ -74,7 +77,7 @@ class BoardView:
     camera_from_board: FloatArray
 
 
-def board_view(image: np.ndarray, board: Board, camera: Camera, *, name: str) -> BoardView | None:
+def board_view(image: MatLike, board: Board, camera: Camera, *, name: str) -> BoardView | None:
     """Detects the board in a gray image and solves its pose (None when it is not found)."""
     found = board.detect(image)
     if found is None:
@@ -162,7 +165,7 @@ def solve_handeye(
 
 
 def calibrate_handeye(
-    images: Sequence[tuple[str, np.ndarray]],
+    images: Sequence[tuple[str, MatLike]],
     base_from_ee: Sequence[FloatArray],
     board: Board,
     camera: Camera,

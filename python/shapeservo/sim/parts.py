@@ -109,11 +109,11 @@ def servo_result(
 
 def _trajectory(
     st: ServoSetup, records: list[IterationRecord], true: list[FloatArray], q: list[FloatArray], desired: FloatArray
-) -> dict[str, np.ndarray]:
+) -> dict[str, FloatArray]:
     n_all = st.true_template.n
     done = [r for r in records if r.completed]
 
-    def stack(rows: list[Any]) -> np.ndarray:
+    def stack(rows: list[Any]) -> FloatArray:
         return np.stack(rows) if rows else np.empty((0, n_all, 3))
 
     return {

@@ -56,7 +56,7 @@ class PbdWorld:
         camera_from_world: FloatArray,
         start_shape: FloatArray,
         pinned_ids: Sequence[int] | IntArray,
-        patch_groups: Sequence[np.ndarray] = (),
+        patch_groups: Sequence[IntArray] = (),
         config: Any,
     ) -> None:
         if camera.size is None:
@@ -102,8 +102,8 @@ class PbdWorld:
         camera: Camera,
         camera_from_world: FloatArray,
         start_shape: FloatArray,
-        pinned_ids: np.ndarray,
-        patch_groups: Sequence[np.ndarray] = (),
+        pinned_ids: IntArray,
+        patch_groups: Sequence[IntArray] = (),
         known_points: FloatArray,
         config: Any,
     ) -> FloatArray:

@@ -94,7 +94,7 @@ class ServoResult:
     desired_alternative_px: float = float("nan")
     desired_branch_swapped: bool = False
     desired_branch_distance_mm: float = float("nan")
-    trajectory: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    trajectory: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     records: list[IterationRecord] = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -114,7 +114,7 @@ class ServoResult:
         converged: bool,
         initial_error_mm: float,
         desired_inference_error_mm: float,
-        trajectory: dict[str, np.ndarray],
+        trajectory: dict[str, FloatArray],
         tracking_diverged: bool = False,
         stopped: str | None = None,
         message: str = "",

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from shapeservo import _core
-from shapeservo._validate import FloatArray, IntArray
+from shapeservo._validate import FloatArray, IntArray, UInt8Array
 from shapeservo.errors import InputError
 from shapeservo.sim.perception import Observation, average_frames
 from shapeservo.template import Template
@@ -87,7 +87,7 @@ class RenderedView:
             self._patches.append((idx, box))
         self._rest = rest
 
-    def occluders(self, shape: FloatArray) -> list[np.ndarray]:
+    def occluders(self, shape: FloatArray) -> list[FloatArray]:
         """The pixel polygons hiding the patches on ``shape``."""
         out = []
         for idx, box in self._patches:
@@ -103,7 +103,7 @@ class RenderedView:
             out.append(_convex_hull(px))
         return out
 
-    def image(self, shape: FloatArray, rng: np.random.Generator) -> np.ndarray:
+    def image(self, shape: FloatArray, rng: np.random.Generator) -> UInt8Array:
         """The rendered grayscale frame of ``shape`` with the occluders, blur and noise."""
         return self.renderer.render(
             shape,

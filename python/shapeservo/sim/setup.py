@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from shapeservo import _core
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, IntArray
 from shapeservo.camera import Camera
 from shapeservo.control import Patch
 from shapeservo.errors import InputError, ShapeServoError
@@ -34,8 +34,8 @@ class ServoSetup:
     model_template: Template
     camera: Camera
     arms: list[Arm]
-    arm_patch_ids: list[np.ndarray]
-    fixed_patch_ids: list[np.ndarray]
+    arm_patch_ids: list[IntArray]
+    fixed_patch_ids: list[IntArray]
     fixed_points: FloatArray
     q_initial: list[FloatArray]
     q_desired: list[FloatArray]
@@ -45,16 +45,16 @@ class ServoSetup:
     desired_goal: FloatArray | None = None  # [desired] shape given in 3D, camera frame
 
     @property
-    def fixed_ids(self) -> np.ndarray:
+    def fixed_ids(self) -> IntArray:
         return np.concatenate([np.zeros(0, dtype=np.int64), *self.fixed_patch_ids]).astype(np.int64)
 
     @property
-    def patch_groups(self) -> list[np.ndarray]:
+    def patch_groups(self) -> list[IntArray]:
         """The particle ids of every held patch: arm patches in arm order, then the fixed patches."""
         return [*self.arm_patch_ids, *self.fixed_patch_ids]
 
     @property
-    def pinned_ids(self) -> np.ndarray:
+    def pinned_ids(self) -> IntArray:
         return np.concatenate([*self.arm_patch_ids, self.fixed_ids]).astype(np.int64)
 
     def make_world(self) -> World:
@@ -85,7 +85,7 @@ class ServoSetup:
         return np.concatenate(out)
 
 
-def _patch_targets(s: Scenario, cfg: ConfigSpec, rest: FloatArray) -> tuple[list[np.ndarray], FloatArray]:
+def _patch_targets(s: Scenario, cfg: ConfigSpec, rest: FloatArray) -> tuple[list[IntArray], FloatArray]:
     """Every patch's particle ids and their positions (camera frame) in configuration ``cfg``."""
     ids_list, pts_list = [], []
     for name, patch in [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]:

@@ -24,9 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
-
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, IntArray
 from shapeservo.errors import InputError
 
 if TYPE_CHECKING:
@@ -111,8 +109,8 @@ def make_world(
     camera: Camera,
     camera_from_world: FloatArray,
     start_shape: FloatArray,
-    pinned_ids: np.ndarray,
-    patch_groups: Sequence[np.ndarray],
+    pinned_ids: IntArray,
+    patch_groups: Sequence[IntArray],
     config: Any,
 ) -> World:
     """A world of ``engine`` holding the true object at ``start_shape``.
@@ -147,8 +145,8 @@ def equilibrium(
     camera: Camera,
     camera_from_world: FloatArray,
     start_shape: FloatArray,
-    pinned_ids: np.ndarray,
-    patch_groups: Sequence[np.ndarray],
+    pinned_ids: IntArray,
+    patch_groups: Sequence[IntArray],
     known_points: FloatArray,
     config: Any,
 ) -> FloatArray:

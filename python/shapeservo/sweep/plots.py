@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from shapeservo._io import atomic_file
+from shapeservo._validate import FloatArray
 from shapeservo.plots import _plt
 from shapeservo.sweep.summary import Records, SweepSummary
 
 __all__ = ["error_curves", "plot_sweep"]
 
 
-def error_curves(runs: Records, label: str) -> np.ndarray:
+def error_curves(runs: Records, label: str) -> FloatArray:
     """(runs, iterations + 1) max servo error (mm), index 0 the initial error; a run that ended early
     (converged or stopped) keeps its last value, so every column counts every run with a result."""
     curves = [

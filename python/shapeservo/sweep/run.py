@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
+from shapeservo._validate import FloatArray
 from shapeservo.scenario import Scenario
 from shapeservo.sweep.spec import Combination
 
@@ -63,7 +64,7 @@ class RunRecord:
     assignments: dict[str, Any]
     fingerprint: str
     result: dict[str, Any] | None
-    arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    arrays: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     reason: str | None = None  # None: converged
     message: str = ""
     wall_s: float = float("nan")
@@ -90,7 +91,7 @@ class RunRecord:
         }
 
 
-RunOutput = tuple[dict[str, Any], dict[str, np.ndarray]]
+RunOutput = tuple[dict[str, Any], dict[str, FloatArray]]
 #: What a worker calls for one run: the result fields and the arrays to store.
 RunFn = Callable[[RunSpec], RunOutput]
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
-import numpy as np
+from numpy.typing import NDArray
 
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, IntArray
 
 __all__ = ["ArmView", "Frame", "NullRecorder", "Recorder", "Scene", "TeeRecorder"]
 
@@ -42,7 +42,7 @@ class Scene:
     """What does not change during a run: the template's triangles, the camera, the arms, the goal."""
 
     name: str
-    triangles: np.ndarray
+    triangles: IntArray
     camera_K: FloatArray  # noqa: N815 (the paper's K)
     image_size: tuple[int, int]
     world_from_camera: FloatArray
@@ -65,10 +65,10 @@ class Frame:
     tracked: FloatArray | None
     true: FloatArray | None = None
     predicted: FloatArray | None = None
-    image: np.ndarray | None = None
+    image: NDArray[Any] | None = None  # the source frame as it came (gray or BGR; any pixel type)
     #: Detected or matched pixels (m, 2) and the particle ids they belong to (m,).
     pixels: FloatArray | None = None
-    ids: np.ndarray | None = None
+    ids: IntArray | None = None
     #: Joint angles per arm (radians), in ``ArmView.joint_names`` order.
     qs: Sequence[FloatArray] = ()
     #: (arms, 4, 4) end-effector poses in the camera frame.

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._io import check_output
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, IntArray
 from shapeservo.errors import InputError, RunError
 from shapeservo.viz.records import Frame, Scene
 from shapeservo.viz.style import bgr
@@ -26,7 +27,7 @@ __all__ = ["VideoRecorder", "mesh_edges"]
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def mesh_edges(triangles: np.ndarray) -> np.ndarray:
+def mesh_edges(triangles: ArrayLike) -> IntArray:
     """The unique edges (e, 2) of a triangle mesh."""
     tri = np.asarray(triangles, dtype=np.int64)
     e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
