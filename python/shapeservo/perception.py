@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, float_array, id_array, integer, real
 from shapeservo.camera import Camera
@@ -58,7 +58,7 @@ class MatchResult:
         return len(self.ids) == 0
 
 
-def as_gray(image: ArrayLike) -> NDArray[np.uint8]:
+def as_gray(image: ArrayLike) -> UInt8Array:
     """A 2D uint8 image from a gray (H, W) or (H, W, 1), BGR (H, W, 3) or BGRA (H, W, 4) array.
 
     Values are converted where their meaning is clear: uint8 as is, uint16 by its high byte, other
