@@ -63,7 +63,8 @@ class ShapeController:
         lam: λ in (0, 1), the FSI step toward the desired shape.
         solver_iters: passes of deformation constraints in FSI.
         eps_c: RMS distance (m) below which x^pred snaps to the goal.
-        max_step_m, max_step_rad: linear saturation of each gripper's motion per step.
+        max_step_m: linear saturation of each gripper's translation per step (m).
+        max_step_rad: linear saturation of each gripper's rotation per step (rad).
     """
 
     def __init__(

@@ -121,8 +121,12 @@ class ShapeTracker:
     Args:
         template: the object's template (its ``bending`` is the model's β).
         camera: gives the lines of sight of the pixels.
-        max_iters, solver_iters, eps, damping: maxIters, solverIters, ε (m) and μ.
-        init_max_iters, init_eps: budget and ε of the from-scratch inference.
+        max_iters: maxIters, the most iterations of Algorithm 1 per frame.
+        solver_iters: solverIters, the constraint passes per iteration.
+        eps: ε (m), the RMS particle motion that stops the iterations.
+        damping: μ in [0, 1), the damping of the velocities.
+        init_max_iters: the iteration budget of the from-scratch inference.
+        init_eps: ε (m) of the from-scratch inference.
         init_bending: β of the from-scratch inference (default 0.4): the flat
             rest distances of B-constraints bias a stiff prior toward flatter,
             deeper shapes, while a weak one lets pixel noise crumple the sheet.
@@ -234,8 +238,8 @@ class ShapeTracker:
         Args:
             pixels: (k, 2) image points of the visible particles (k may be 0).
             ids: (k,) their particle ids.
-            known_ids, known_points: gripped particles and their positions
-                (camera frame, metres) from the robots' forward kinematics.
+            known_ids: gripped particles' ids.
+            known_points: their positions (camera frame, metres) from the robots' forward kinematics.
             refine: run the maximum-likelihood refinement after Algorithm 1
                 (needs at least 3 visible or known particles not on one line of sight).
         """
