@@ -72,6 +72,8 @@ plugins:
         python:
           paths: [python]
           options:
+            extensions:
+              - docs_src/griffe_rst_roles.py
             docstring_style: google
             members_order: source
             show_source: false

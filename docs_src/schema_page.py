@@ -7,11 +7,11 @@ Each table model gets a section (its docstring, then one row per key: type and b
 from __future__ import annotations
 
 import json
-import re
 import typing
 from collections.abc import Iterator
 from typing import Any
 
+from griffe_rst_roles import rst_to_markdown
 from pydantic import BaseModel
 from shapeservo.scenario_schema import ScenarioFile
 from shapeservo.sim.mujoco_config import MujocoConfig
@@ -21,12 +21,6 @@ NESTED: dict[str, type[BaseModel]] = {"world.mujoco": MujocoConfig}
 
 _BOUNDS = {"minimum": "≥", "exclusiveMinimum": ">", "maximum": "≤", "exclusiveMaximum": "<"}
 _NAMES = {"number": "number", "integer": "integer", "string": "string", "boolean": "true/false", "null": ""}
-
-
-def rst_to_markdown(text: str) -> str:
-    """A docstring's reStructuredText roles and literals as Markdown code spans."""
-    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"`\1`", text)
-    return text.replace("``", "`")
 
 
 def models_in(annotation: Any) -> Iterator[tuple[type[BaseModel], str]]:
