@@ -80,12 +80,24 @@ def _section(model: type[BaseModel], where: list[str]) -> Iterator[str]:
     yield "| key | type | default |"
     yield "|---|---|---|"
     for name, prop in schema.get("properties", {}).items():
-        default = "required" if name in required else f"`{json.dumps(prop.get('default'), ensure_ascii=False)}`"
-        if "$ref" in prop and name not in required:
-            default = "the table's defaults"
-        kind = _type(prop).replace("|", "\\|")
-        yield f"| `{name}` | {kind} | {default} |"
+        yield f"| `{name}` | {_kind(prop, [f'{w}.{name}' for w in where])} | {_default(prop, name in required)} |"
     yield ""
+
+
+def _kind(prop: dict[str, Any], paths: list[str]) -> str:
+    nested = [NESTED[p] for p in paths if p in NESTED]
+    kind = f"[{nested[0].__name__}](#{nested[0].__name__.lower()})" if nested else _type(prop)
+    return kind.replace("|", "\\|")
+
+
+def _default(prop: dict[str, Any], required: bool) -> str:
+    if required:
+        return "required"
+    if prop.get("default") is None:
+        return "not set"
+    if "$ref" in prop:
+        return "the table's defaults"
+    return f"`{json.dumps(prop['default'], ensure_ascii=False)}`"
 
 
 def schema_page() -> str:
