@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from shapeservo._io import atomic_dir, check_output, write_json
 from shapeservo.cli._common import add_output, int_list
@@ -35,5 +36,6 @@ def run(args: argparse.Namespace) -> int:
         with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
             write_json(tmp / "eval_tracking.json", report.to_dict())
             report.plot(tmp / "eval_tracking.png")
-        print(f"wrote {args.out}/eval_tracking.json and {args.out}/eval_tracking.png")
+        out = Path(args.out)
+        print(f"wrote {out / 'eval_tracking.json'} and {out / 'eval_tracking.png'}")
     return 0
