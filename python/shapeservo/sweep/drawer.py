@@ -24,8 +24,7 @@ from shapeservo.errors import RunError
 from shapeservo.sweep.pool import forking
 
 if TYPE_CHECKING:
-    import numpy as np
-
+    from shapeservo._validate import FloatArray
     from shapeservo.sweep.summary import SweepSummary
 
 __all__ = ["Drawer", "prefetch"]
@@ -71,7 +70,7 @@ class Drawer:
             self._proc.start()
         child.close()
 
-    def draw(self, summary: SweepSummary, error_curves_mm: Mapping[str, np.ndarray], path: Path) -> None:
+    def draw(self, summary: SweepSummary, error_curves_mm: Mapping[str, FloatArray], path: Path) -> None:
         """Has the process write the figure to ``path``; raises what it raised."""
         self._conn.send((summary, dict(error_curves_mm), path))
         try:

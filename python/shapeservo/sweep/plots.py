@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from shapeservo._io import atomic_file
+from shapeservo._validate import FloatArray
 from shapeservo.sweep.summary import Records, SweepSummary
 
 __all__ = ["draw", "error_curves", "plot_sweep"]
@@ -24,7 +25,7 @@ __all__ = ["draw", "error_curves", "plot_sweep"]
 _CHAR_IN = 0.058  # the mean width of a 7 pt character (inches), for the margin of the rate panel's labels
 
 
-def error_curves(runs: Records, label: str) -> np.ndarray:
+def error_curves(runs: Records, label: str) -> FloatArray:
     """(runs, iterations + 1) max servo error (mm), index 0 the initial error; a run that ended early
     (converged or stopped) keeps its last value, so every column counts every run with a result."""
     curves = [
@@ -55,7 +56,7 @@ def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
     return draw(summary, {row.combination: error_curves(runs, row.combination) for row in summary.rows}, path)
 
 
-def draw(summary: SweepSummary, error_curves_mm: Mapping[str, np.ndarray], path: Path) -> Path:
+def draw(summary: SweepSummary, error_curves_mm: Mapping[str, FloatArray], path: Path) -> Path:
     """:func:`plot_sweep` from each combination's :func:`error_curves` (what a drawing process is sent)."""
     import matplotlib
     from matplotlib.figure import Figure

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
+from shapeservo._validate import FloatArray
 from shapeservo.sweep.spec import Combination, run_folder
 
 if TYPE_CHECKING:
@@ -65,7 +66,7 @@ class RunRecord:
     assignments: dict[str, Any]
     fingerprint: str
     result: dict[str, Any] | None
-    arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    arrays: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     reason: str | None = None  # None: converged
     message: str = ""
     wall_s: float = float("nan")
@@ -92,7 +93,7 @@ class RunRecord:
         }
 
 
-RunOutput = tuple[dict[str, Any], dict[str, np.ndarray]]
+RunOutput = tuple[dict[str, Any], dict[str, FloatArray]]
 #: What a worker calls for one run: the result fields and the arrays to store.
 RunFn = Callable[[RunSpec], RunOutput]
 
