@@ -31,7 +31,8 @@ pub const PARALLEL_THRESHOLD: usize = 1024;
 /// All distance constraints of a template, coloured.
 #[derive(Debug, Clone)]
 pub struct Constraints {
-    pairs: Vec<[u32; 2]>,
+    /// The particles of each constraint as kernel offsets ([`packed::offset`]).
+    offsets: Vec<[u32; 2]>,
     rest_m: Vec<f64>,
     groups: Vec<Range<usize>>,
     group_gain: Vec<f64>,
@@ -77,7 +78,7 @@ impl Constraints {
             }
         }
         Self {
-            pairs: sorted.iter().map(|p| [p[0] as u32, p[1] as u32]).collect(),
+            offsets: sorted.iter().map(|p| p.map(packed::offset)).collect(),
             rest_m: sorted.iter().map(|p| (rest[p[0]] - rest[p[1]]).norm()).collect(),
             groups,
             group_gain,
@@ -87,12 +88,12 @@ impl Constraints {
 
     /// Number of constraints.
     pub fn len(&self) -> usize {
-        self.pairs.len()
+        self.offsets.len()
     }
 
     /// True when there are no constraints.
     pub fn is_empty(&self) -> bool {
-        self.pairs.is_empty()
+        self.offsets.is_empty()
     }
 
     /// Number of particles the constraints refer to.
@@ -107,7 +108,7 @@ impl Constraints {
 
     /// The particle pair of constraint `k` (smaller index first).
     pub fn pair(&self, k: usize) -> [usize; 2] {
-        self.pairs[k].map(|v| v as usize)
+        self.offsets[k].map(|v| v as usize / 4)
     }
 
     /// Rest length of constraint `k` in metres.
@@ -176,11 +177,13 @@ impl Constraints {
     /// touches the particles meanwhile.
     pub(crate) fn project_chunks(&self, x: SharedParticles<Packed>, team: &Team<'_>) -> Result<(), Halt> {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
+        let alone = team.threads() == 1; // the whole group, without the chunk's two divisions
         for (g, group) in self.groups.iter().enumerate() {
+            let own = if alone { group.clone() } else { team.own(group.clone()) };
             // SAFETY: chunks of one group are disjoint and vertex-disjoint,
             // with a barrier between groups; indices < n_particles (checked
             // at construction).
-            unsafe { self.project_range(x, g, team.own(group.clone())) };
+            unsafe { self.project_range(x, g, own) };
             team.wait()?;
         }
         Ok(())
@@ -194,7 +197,9 @@ impl Constraints {
     #[inline]
     unsafe fn project_range(&self, x: SharedParticles<Packed>, g: usize, range: Range<usize>) {
         // SAFETY: forwarded; indices were validated at construction.
-        unsafe { packed::project_range(x.ptr(), &self.pairs[range.clone()], &self.rest_m[range], self.group_gain[g]) };
+        unsafe {
+            packed::project_range(x.ptr(), &self.offsets[range.clone()], &self.rest_m[range], self.group_gain[g]);
+        };
     }
 
     /// Root mean square of (|x_i - x_j| - l_ij) over all constraints.

@@ -13,16 +13,22 @@
 //! * portable and AVX2+FMA: the estimate is the bit trick
 //!   r₀ = bits⁻¹(0x5FE6EB50C7B537A9 - bits(σ)/2) (relative error < 3.5 %),
 //!   then 4 steps: 3.5e-2 → 1.8e-3 → 5e-6 → 4e-11 → 2e-21, below rounding;
-//! * AVX-512 (F + VL + DQ): `vrsqrt14pd` (relative error < 2⁻¹⁴) and 2 steps:
-//!   6e-5 → 5.6e-9 → 5e-17, below rounding.
+//! * AVX-512 (F + VL + DQ): `vrsqrt14pd` (relative error < 2⁻¹⁴), then one
+//!   third-order correction r = r₀ (1 + e (1/2 + 3/8 e + 5/16 e²)),
+//!   e = 1 - σ r₀² (remainder 35/128 e⁴ < 2⁻⁵⁷), folded into f as
+//!   f = (g - g l r₀) - (g l r₀ e) q(e): five dependent FMA-unit operations
+//!   after the estimate instead of the seven of two Newton steps and the
+//!   final FMA, which shortens the chain that sets the pass time of a small
+//!   template (each colour group waits for the previous one).
 //!
 //! Either way r is 1/|d| to within a few ulp, so f matches the sqrt/divide
 //! form to within rounding: |Δf| ≲ 4 ε s α for the same inputs. The AVX2
 //! path performs exactly the portable path's operations in the same order
 //! (|d|² as (d_x² + d_y²) + (d_z² + 0), the same FMAs), so the two agree bit
-//! for bit; AVX-512 differs from them only through the estimate, by at most a
-//! few ulp per projection (tested). Results are deterministic for a given
-//! path and thread count. Constraints shorter than √(1e-300) m have no
+//! for bit; AVX-512 differs from them by at most a few ulp per projection
+//! (tested). Results are deterministic for a given path and thread count:
+//! every constraint goes through the same operations whether it falls in a
+//! full vector step or in a group's tail (tested for every split). Constraints shorter than √(1e-300) m have no
 //! direction and are skipped (as before: |d| = 0 was skipped). The path is
 //! chosen at run time from the CPU's features ([`Kernel::active`]).
 
@@ -142,24 +148,36 @@ impl Kernel {
         })
     }
 
-    /// Eq. (2) on constraints (`pairs`, rest lengths `rest`) of one colour
-    /// group with gain s·α, with this kernel.
+    /// Eq. (2) on constraints of one colour group with gain s·α, with this
+    /// kernel. Constraint k joins the particles at `x` + `offsets[k][0]` and
+    /// `x` + `offsets[k][1]` doubles ([`offset`]: 4 times the particle index,
+    /// so that an address is one scaled-index load) and has rest length `rest[k]`.
     ///
     /// # Safety
     /// The CPU supports `self` ([`Self::is_supported`]); `x` points to
-    /// particles covering every index in `pairs`; the pairs are
-    /// vertex-disjoint and no other thread touches their particles meanwhile.
+    /// particles covering every offset; the pairs are vertex-disjoint and no
+    /// other thread touches their particles meanwhile.
     #[inline]
-    pub(crate) unsafe fn project(self, x: *mut Packed, pairs: &[[u32; 2]], rest: &[f64], gain: f64) {
+    pub(crate) unsafe fn project(self, x: *mut Packed, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
+        let x = x.cast::<f64>();
         match self {
             // SAFETY (all three): forwarded from the caller.
             #[cfg(target_arch = "x86_64")]
-            Self::Avx512 => unsafe { avx512::project_range(x, pairs, rest, gain) },
+            Self::Avx512 => unsafe { avx512::project_range(x, offsets, rest, gain) },
             #[cfg(target_arch = "x86_64")]
-            Self::Avx2 => unsafe { avx2::project_range(x, pairs, rest, gain) },
-            _ => unsafe { project_scalar(x, pairs, rest, gain) },
+            Self::Avx2 => unsafe { avx2::project_range(x, offsets, rest, gain) },
+            _ => unsafe { project_scalar(x, offsets, rest, gain) },
         }
     }
+}
+
+/// The kernels' address of particle `index`: its offset in doubles from the
+/// first particle.
+///
+/// # Panics
+/// If the offset does not fit in a `u32` (more than 2³⁰ particles).
+pub(crate) fn offset(index: usize) -> u32 {
+    u32::try_from(4 * index).expect("at most 2^30 particles")
 }
 
 /// Eq. (2) on constraints of one colour group with gain s·α, with
@@ -168,19 +186,30 @@ impl Kernel {
 /// # Safety
 /// As [`Kernel::project`] without the CPU condition.
 #[inline]
-pub(crate) unsafe fn project_range(x: *mut Packed, pairs: &[[u32; 2]], rest: &[f64], gain: f64) {
+pub(crate) unsafe fn project_range(x: *mut Packed, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
     // SAFETY: the active kernel is supported; the rest is the caller's.
-    unsafe { Kernel::active().project(x, pairs, rest, gain) };
+    unsafe { Kernel::active().project(x, offsets, rest, gain) };
+}
+
+/// The particle at `offset` doubles from `x`.
+///
+/// # Safety
+/// In bounds and not aliased while the reference lives.
+#[inline]
+#[allow(clippy::cast_ptr_alignment)] // x is a particle and offsets are multiples of 4 doubles: 32-byte aligned
+unsafe fn at<'a>(x: *mut f64, offset: u32) -> &'a mut Packed {
+    // SAFETY: guaranteed by the caller; particles are 32-byte aligned, offsets multiples of 4.
+    unsafe { &mut *x.add(offset as usize).cast::<Packed>() }
 }
 
 /// The portable kernel, one constraint at a time.
 ///
 /// # Safety
 /// As [`Kernel::project`].
-unsafe fn project_scalar(x: *mut Packed, pairs: &[[u32; 2]], rest: &[f64], gain: f64) {
-    for (&[i, j], &l) in pairs.iter().zip(rest) {
+unsafe fn project_scalar(x: *mut f64, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
+    for (&[i, j], &l) in offsets.iter().zip(rest) {
         // SAFETY: guaranteed by the caller (i != j within a group).
-        unsafe { project_pair(&mut *x.add(i as usize), &mut *x.add(j as usize), l, gain) };
+        unsafe { project_pair(at(x, i), at(x, j), l, gain) };
     }
 }
 
@@ -216,7 +245,7 @@ mod avx2 {
         _mm256_store_pd, _mm256_sub_epi64, _mm256_sub_pd, _CMP_GT_OQ,
     };
 
-    use super::{project_pair, Packed, MIN_SQUARED_LENGTH, RSQRT_MAGIC};
+    use super::{at, project_pair, MIN_SQUARED_LENGTH, RSQRT_MAGIC};
 
     /// [`super::inv_sqrt`] on four lanes, the same operations.
     #[inline]
@@ -237,8 +266,8 @@ mod avx2 {
     /// # Safety
     /// AVX2 and FMA are available; otherwise as [`super::Kernel::project`].
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn project_range(x: *mut Packed, pairs: &[[u32; 2]], rest: &[f64], gain: f64) {
-        let (quads, tail) = pairs.as_chunks::<4>();
+    pub(super) unsafe fn project_range(x: *mut f64, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
+        let (quads, tail) = offsets.as_chunks::<4>();
         let (rest4, rest_tail) = rest.as_chunks::<4>();
         let g = _mm256_set1_pd(gain);
         let tiny = _mm256_set1_pd(MIN_SQUARED_LENGTH);
@@ -246,7 +275,7 @@ mod avx2 {
         for (q, l) in quads.iter().zip(rest4) {
             // SAFETY: the 8 particles are distinct, in bounds and 32-byte aligned (guaranteed by the caller).
             unsafe {
-                let at = |k: usize, side: usize| x.add(q[k][side] as usize).cast::<f64>();
+                let at = |k: usize, side: usize| x.add(q[k][side] as usize);
                 let (i0, j0, i1, j1) = (at(0, 0), at(0, 1), at(1, 0), at(1, 1));
                 let (i2, j2, i3, j3) = (at(2, 0), at(2, 1), at(3, 0), at(3, 1));
                 let (a0, b0, a1, b1) = (_mm256_load_pd(i0), _mm256_load_pd(j0), _mm256_load_pd(i1), _mm256_load_pd(j1));
@@ -274,7 +303,7 @@ mod avx2 {
         }
         for (&[i, j], &l) in tail.iter().zip(rest_tail) {
             // SAFETY: guaranteed by the caller (i != j within a group).
-            unsafe { project_pair(&mut *x.add(i as usize), &mut *x.add(j as usize), l, gain) };
+            unsafe { project_pair(at(x, i), at(x, j), l, gain) };
         }
     }
 }
@@ -282,60 +311,96 @@ mod avx2 {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::{
-        _mm256_load_pd, _mm256_store_pd, _mm512_add_pd, _mm512_castpd256_pd512, _mm512_castpd512_pd256,
+        __m512d, _mm256_load_pd, _mm256_store_pd, _mm512_add_pd, _mm512_castpd256_pd512, _mm512_castpd512_pd256,
         _mm512_cmp_pd_mask, _mm512_extractf64x4_pd, _mm512_fmadd_pd, _mm512_fnmadd_pd, _mm512_insertf64x4,
         _mm512_loadu_pd, _mm512_maskz_fnmadd_pd, _mm512_mul_pd, _mm512_permutexvar_pd, _mm512_rsqrt14_pd,
         _mm512_set1_pd, _mm512_setr_epi64, _mm512_shuffle_f64x2, _mm512_sub_pd, _mm512_unpackhi_pd, _mm512_unpacklo_pd,
-        _CMP_GT_OQ,
+        _mm_cvtsd_f64, _mm_rsqrt14_sd, _mm_set_sd, _mm_setzero_pd, _CMP_GT_OQ,
     };
 
-    use super::{Packed, MIN_SQUARED_LENGTH};
+    use super::{at, Packed, MIN_SQUARED_LENGTH};
 
-    /// [`super::Kernel::project`] with eight constraints per step; a last
-    /// partial step is padded with constraints between two scratch
-    /// particles, so that every constraint goes through the same instructions
-    /// wherever it falls (the result does not depend on how a group is split
-    /// between threads).
+    /// Coefficients of r = r₀ (1 + e (1/2 + 3/8 e + 5/16 e²)), e = 1 - σ r₀²:
+    /// the Taylor series of (1 - e)^(-1/2) to third order, whose remainder
+    /// (35/128 e⁴ < 2⁻⁵⁷ for |e| < 2⁻¹⁴) is below rounding.
+    const C1: f64 = 0.5;
+    const C2: f64 = 0.375;
+    const C3: f64 = 0.3125;
+
+    /// [`super::Kernel::project`] with eight constraints per step, the last
+    /// `len % 8` one at a time with the same operations in the same order
+    /// (`vrsqrt14sd` is `vrsqrt14pd` on one lane), so that a constraint's
+    /// result does not depend on where a group is split between threads.
     ///
     /// # Safety
     /// AVX-512 F, VL and DQ are available; otherwise as [`super::Kernel::project`].
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-    pub(super) unsafe fn project_range(x: *mut Packed, pairs: &[[u32; 2]], rest: &[f64], gain: f64) {
-        let (octs, tail) = pairs.as_chunks::<8>();
+    pub(super) unsafe fn project_range(x: *mut f64, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
+        let (octs, tail) = offsets.as_chunks::<8>();
         let (rest8, rest_tail) = rest.as_chunks::<8>();
         for (o, l) in octs.iter().zip(rest8) {
-            // SAFETY: in bounds (guaranteed by the caller).
-            let p: [*mut f64; 16] = std::array::from_fn(|k| unsafe { x.add(o[k / 2][k % 2] as usize).cast::<f64>() });
             // SAFETY: 16 distinct, aligned particles no other thread touches (guaranteed by the caller).
-            unsafe { step(&p, l, gain) };
+            unsafe { step(x, o, l, gain) };
         }
-        if tail.is_empty() {
-            return;
+        for (&[i, j], &l) in tail.iter().zip(rest_tail) {
+            // SAFETY: distinct, in bounds, not touched by another thread (guaranteed by the caller).
+            unsafe { single(at(x, i), at(x, j), l, gain) };
         }
-        let mut scratch = [Packed::default(); 2];
-        let pad = scratch.as_mut_ptr().cast::<f64>();
-        let mut p = [pad; 16];
-        let mut l = [1.0; 8];
-        for (k, (&[i, j], &r)) in tail.iter().zip(rest_tail).enumerate() {
-            // SAFETY: in bounds (guaranteed by the caller).
-            (p[2 * k], p[2 * k + 1]) = unsafe { (x.add(i as usize).cast(), x.add(j as usize).cast()) };
-            l[k] = r;
-        }
-        for slot in p.iter_mut().skip(2 * tail.len()).skip(1).step_by(2) {
-            *slot = pad.wrapping_add(4); // the padding constraints join scratch[0] and scratch[1]: |d| = 0, skipped
-        }
-        // SAFETY: the real particles as above; the padding ones are `scratch`, written with their own values.
-        unsafe { step(&p, &l, gain) };
     }
 
-    /// One step of eight constraints between the particles `p[2k]` and `p[2k + 1]`.
-    ///
-    /// # Safety
-    /// AVX-512 F, VL and DQ are available; the pointers are 32-byte aligned
-    /// particles, distinct except padding pairs of zero length.
+    /// f = s α (1 - l r) of eq. (2) for eight constraints from σ = |d|² and
+    /// s α l; 0 where σ ≤ [`MIN_SQUARED_LENGTH`] (no direction). Written as
+    /// (g - g l r₀) - (g l r₀ e) q(e), so that only five dependent operations
+    /// follow the estimate.
     #[inline]
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-    unsafe fn step(p: &[*mut f64; 16], l: &[f64; 8], gain: f64) {
+    fn factor(sq: __m512d, gl: __m512d, g: __m512d) -> __m512d {
+        let r0 = _mm512_rsqrt14_pd(sq);
+        let e = _mm512_fnmadd_pd(sq, _mm512_mul_pd(r0, r0), _mm512_set1_pd(1.0));
+        let q = _mm512_fmadd_pd(_mm512_fmadd_pd(e, _mm512_set1_pd(C3), _mm512_set1_pd(C2)), e, _mm512_set1_pd(C1));
+        let a = _mm512_mul_pd(gl, r0);
+        let valid = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(sq, _mm512_set1_pd(MIN_SQUARED_LENGTH));
+        _mm512_maskz_fnmadd_pd(valid, _mm512_mul_pd(a, e), q, _mm512_sub_pd(g, a))
+    }
+
+    /// [`factor`] on one constraint: the same operations on one lane.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    fn factor_one(sq: f64, gl: f64, g: f64) -> f64 {
+        let r0 = _mm_cvtsd_f64(_mm_rsqrt14_sd(_mm_setzero_pd(), _mm_set_sd(sq)));
+        let e = (-sq).mul_add(r0 * r0, 1.0);
+        let q = e.mul_add(C3, C2).mul_add(e, C1);
+        let a = gl * r0;
+        if sq > MIN_SQUARED_LENGTH {
+            (-(a * e)).mul_add(q, g - a)
+        } else {
+            0.0
+        }
+    }
+
+    /// One constraint with the operations of [`step`].
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    fn single(a: &mut Packed, b: &mut Packed, rest: f64, gain: f64) {
+        let d = a.sub(b);
+        let d2: [f64; 4] = std::array::from_fn(|c| d.0[c] * d.0[c]);
+        let f = factor_one((d2[0] + d2[1]) + (d2[2] + d2[3]), gain * rest, gain);
+        *a = Packed(std::array::from_fn(|c| (-f).mul_add(d.0[c], a.0[c])));
+        *b = Packed(std::array::from_fn(|c| f.mul_add(d.0[c], b.0[c])));
+    }
+
+    /// One step of eight constraints between the particles at `x + o[k][0]`
+    /// and `x + o[k][1]` (offsets in doubles), two constraints per 512-bit
+    /// register. (Tried: one particle per 256-bit register, |d|² gathered
+    /// into one 512-bit register and f broadcast back from memory, which
+    /// avoids the inserts and extracts: 12 % slower at 10,000 particles.)
+    ///
+    /// # Safety
+    /// AVX-512 F, VL and DQ are available; the 16 particles are distinct,
+    /// in bounds and 32-byte aligned.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    unsafe fn step(x: *mut f64, o: &[[u32; 2]; 8], l: &[f64; 8], gain: f64) {
         let g = _mm512_set1_pd(gain);
         // |d|² comes out in the constraint order 0 2 1 3 4 6 5 7 (a self-inverse permutation).
         let order = _mm512_setr_epi64(0, 2, 1, 3, 4, 6, 5, 7);
@@ -345,6 +410,7 @@ mod avx512 {
             _mm512_setr_epi64(4, 4, 4, 4, 6, 6, 6, 6),
             _mm512_setr_epi64(5, 5, 5, 5, 7, 7, 7, 7),
         ];
+        let at = |k: usize, side: usize| x.wrapping_add(o[k][side] as usize);
         // SAFETY: guaranteed by the caller.
         unsafe {
             // Constraints 2k and 2k+1 share a register: a[k] = [x_i(2k), x_i(2k+1)], b[k] likewise for x_j.
@@ -353,9 +419,10 @@ mod avx512 {
             let mut d = [_mm512_set1_pd(0.0); 4];
             let mut d2 = [_mm512_set1_pd(0.0); 4];
             for k in 0..4 {
-                let (i0, j0, i1, j1) = (p[4 * k], p[4 * k + 1], p[4 * k + 2], p[4 * k + 3]);
-                a[k] = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(_mm256_load_pd(i0)), _mm256_load_pd(i1));
-                b[k] = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(_mm256_load_pd(j0)), _mm256_load_pd(j1));
+                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(2 * k, 0)));
+                a[k] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(2 * k + 1, 0)));
+                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(2 * k, 1)));
+                b[k] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(2 * k + 1, 1)));
                 d[k] = _mm512_sub_pd(a[k], b[k]);
                 d2[k] = _mm512_mul_pd(d[k], d[k]);
             }
@@ -365,22 +432,15 @@ mod avx512 {
             let xy = _mm512_shuffle_f64x2::<0b10_00_10_00>(s01, s23);
             let zw = _mm512_shuffle_f64x2::<0b11_01_11_01>(s01, s23);
             let sq = _mm512_add_pd(xy, zw);
-            let h = _mm512_mul_pd(_mm512_set1_pd(0.5), sq);
-            let mut r = _mm512_rsqrt14_pd(sq);
-            for _ in 0..2 {
-                r = _mm512_mul_pd(r, _mm512_fnmadd_pd(h, _mm512_mul_pd(r, r), _mm512_set1_pd(1.5)));
-            }
             let gl = _mm512_mul_pd(g, _mm512_permutexvar_pd(order, _mm512_loadu_pd(l.as_ptr())));
-            let valid = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(sq, _mm512_set1_pd(MIN_SQUARED_LENGTH));
-            let f = _mm512_maskz_fnmadd_pd(valid, gl, r, g);
+            let f = factor(sq, gl, g);
             for k in 0..4 {
                 let fk = _mm512_permutexvar_pd(spread[k], f);
                 let (na, nb) = (_mm512_fnmadd_pd(fk, d[k], a[k]), _mm512_fmadd_pd(fk, d[k], b[k]));
-                let (i0, j0, i1, j1) = (p[4 * k], p[4 * k + 1], p[4 * k + 2], p[4 * k + 3]);
-                _mm256_store_pd(i0, _mm512_castpd512_pd256(na));
-                _mm256_store_pd(i1, _mm512_extractf64x4_pd::<1>(na));
-                _mm256_store_pd(j0, _mm512_castpd512_pd256(nb));
-                _mm256_store_pd(j1, _mm512_extractf64x4_pd::<1>(nb));
+                _mm256_store_pd(at(2 * k, 0), _mm512_castpd512_pd256(na));
+                _mm256_store_pd(at(2 * k + 1, 0), _mm512_extractf64x4_pd::<1>(na));
+                _mm256_store_pd(at(2 * k, 1), _mm512_castpd512_pd256(nb));
+                _mm256_store_pd(at(2 * k + 1, 1), _mm512_extractf64x4_pd::<1>(nb));
             }
         }
     }
@@ -390,7 +450,7 @@ mod avx512 {
 mod tests {
     use super::{Kernel, Packed};
 
-    /// 77 disjoint pairs (9 steps of 8, then 1 of 4 and a scalar tail of 1),
+    /// 77 disjoint pairs (9 steps of 8 and a tail of 5 for AVX-512, 19 steps of 4 and 1 for AVX2),
     /// lengths and rest lengths varied, one zero-length pair.
     fn case() -> (Vec<Packed>, Vec<[u32; 2]>, Vec<f64>) {
         let mut start: Vec<Packed> = (0..154)
@@ -405,15 +465,37 @@ mod tests {
         (start, pairs, rest)
     }
 
-    fn run(kernel: Kernel) -> Option<Vec<Packed>> {
+    /// The case projected by `kernel`, the constraints split into calls of
+    /// `chunk` constraints each (as threads split a group).
+    fn run_in_chunks(kernel: Kernel, chunk: usize) -> Option<Vec<Packed>> {
         if !kernel.is_supported() {
             return None;
         }
         let (mut x, pairs, rest) = case();
-        // SAFETY: supported; pairs are disjoint and in bounds; Vec<Packed> is 32-byte aligned.
-        unsafe { kernel.project(x.as_mut_ptr(), &pairs, &rest, 0.35) };
+        let offsets: Vec<[u32; 2]> = pairs.iter().map(|p| p.map(|i| super::offset(i as usize))).collect();
+        for (o, l) in offsets.chunks(chunk).zip(rest.chunks(chunk)) {
+            // SAFETY: supported; pairs are disjoint and in bounds; Vec<Packed> is 32-byte aligned.
+            unsafe { kernel.project(x.as_mut_ptr(), o, l, 0.35) };
+        }
         assert!(x.iter().all(|p| p.0[3] == 0.0), "{kernel:?}: the padding lane stays zero");
         Some(x)
+    }
+
+    fn run(kernel: Kernel) -> Option<Vec<Packed>> {
+        run_in_chunks(kernel, usize::MAX)
+    }
+
+    /// Each constraint gives the same result whether it falls in a full
+    /// step of a vector kernel or in its tail, wherever a group is split.
+    #[test]
+    fn results_do_not_depend_on_where_a_group_is_split() {
+        for kernel in [Kernel::Portable, Kernel::Avx2, Kernel::Avx512] {
+            if let Some(whole) = run(kernel) {
+                for chunk in [1, 3, 5, 9, 13] {
+                    assert_eq!(run_in_chunks(kernel, chunk).unwrap(), whole, "{kernel:?}, chunks of {chunk}");
+                }
+            }
+        }
     }
 
     /// The sqrt/divide form of eq. (2), the reference for every kernel.
