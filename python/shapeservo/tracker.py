@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -121,8 +120,12 @@ class ShapeTracker:
     Args:
         template: the object's template (its ``bending`` is the model's β).
         camera: gives the lines of sight of the pixels.
-        max_iters, solver_iters, eps, damping: maxIters, solverIters, ε (m) and μ.
-        init_max_iters, init_eps: budget and ε of the from-scratch inference.
+        max_iters: maxIters, the most iterations of Algorithm 1 per frame.
+        solver_iters: solverIters, the constraint passes per iteration.
+        eps: ε (m), the RMS particle motion that stops the iterations.
+        damping: μ in [0, 1), the damping of the velocities.
+        init_max_iters: the iteration budget of the from-scratch inference.
+        init_eps: ε (m) of the from-scratch inference.
         init_bending: β of the from-scratch inference (default 0.4): the flat
             rest distances of B-constraints bias a stiff prior toward flatter,
             deeper shapes, while a weak one lets pixel noise crumple the sheet.
@@ -181,17 +184,17 @@ class ShapeTracker:
         """The stored (last tracked) shape (n, 3)."""
         return self._core.shape
 
-    def reset(self, shape: object) -> None:
+    def reset(self, shape: ArrayLike) -> None:
         """Replaces the stored shape, the warm start of the next :meth:`track`."""
         self._core.reset(points("shape", shape, self.template.n))
 
     def initialize(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> FloatArray:
         """Infers the shape from scratch (no previous shape), stores and returns it.
@@ -208,11 +211,11 @@ class ShapeTracker:
 
     def initialize_result(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> TrackResult:
         """As :meth:`initialize`, returning the iterations, residual and refinement too."""
@@ -222,11 +225,11 @@ class ShapeTracker:
 
     def track(
         self,
-        pixels: object,
-        ids: object,
+        pixels: ArrayLike,
+        ids: ArrayLike,
         *,
-        known_ids: object | None = None,
-        known_points: object | None = None,
+        known_ids: ArrayLike | None = None,
+        known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> TrackResult:
         """One frame of Algorithm 1, warm-started from the stored shape.
@@ -234,8 +237,8 @@ class ShapeTracker:
         Args:
             pixels: (k, 2) image points of the visible particles (k may be 0).
             ids: (k,) their particle ids.
-            known_ids, known_points: gripped particles and their positions
-                (camera frame, metres) from the robots' forward kinematics.
+            known_ids: gripped particles' ids.
+            known_points: their positions (camera frame, metres) from the robots' forward kinematics.
             refine: run the maximum-likelihood refinement after Algorithm 1
                 (needs at least 3 visible or known particles not on one line of sight).
         """
@@ -258,7 +261,7 @@ class ShapeTracker:
         )
 
     def _inputs(
-        self, pixels: object, ids: object, known_ids: object | None, known_points: object | None
+        self, pixels: ArrayLike, ids: ArrayLike, known_ids: ArrayLike | None, known_points: ArrayLike | None
     ) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
         n = self.template.n
         vis = id_array("ids", ids, n, unique=False)  # the core refuses repeated ids
@@ -275,10 +278,10 @@ class ShapeTracker:
         return vis, rays, kid, kpt
 
 
-def _empty(value: object) -> bool:
+def _empty(value: ArrayLike) -> bool:
     """Whether ``value`` holds no number (an empty list or array of any shape); False when numpy cannot tell."""
     try:
-        return bool(np.size(cast(ArrayLike, value)) == 0)
+        return bool(np.size(value) == 0)
     except (TypeError, ValueError):  # ragged nested lists
         return False
 

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo._io import check_output
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, IntArray
 from shapeservo.errors import InputError, RunError
 from shapeservo.viz.records import Frame, Scene
 from shapeservo.viz.style import bgr
@@ -26,7 +27,7 @@ __all__ = ["VideoRecorder", "mesh_edges"]
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def mesh_edges(triangles: np.ndarray) -> np.ndarray:
+def mesh_edges(triangles: ArrayLike) -> IntArray:
     """The unique edges (e, 2) of a triangle mesh."""
     tri = np.asarray(triangles, dtype=np.int64)
     e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
@@ -50,7 +51,8 @@ class _OrthoView:
         self._offset = np.array([w / 2, h / 2 + 15]) - self._scale * (lo + hi) / 2
 
     def __call__(self, points: FloatArray) -> np.ndarray:
-        return np.rint(points @ self._axes.T * self._scale + self._offset).astype(np.int32)
+        px: np.ndarray = np.rint(points @ self._axes.T * self._scale + self._offset).astype(np.int32)
+        return px
 
 
 class VideoRecorder:
