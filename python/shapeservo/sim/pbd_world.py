@@ -56,7 +56,7 @@ class PbdWorld:
         camera_from_world: FloatArray,
         start_shape: FloatArray,
         pinned_ids: Sequence[int] | IntArray,
-        patch_groups: Sequence[np.ndarray] = (),
+        patch_groups: Sequence[IntArray] = (),
         config: Any,
     ) -> None:
         if camera.size is None:
@@ -77,7 +77,8 @@ class PbdWorld:
     @property
     def shape(self) -> FloatArray:
         """The current true shape (n, 3), a copy."""
-        return self._shape.copy()
+        out: FloatArray = self._shape.copy()
+        return out
 
     def settle(self, known_points: FloatArray) -> SettleInfo:
         """Sets the pinned particles to ``known_points`` (``pinned_ids`` order) and relaxes to equilibrium."""
@@ -101,8 +102,8 @@ class PbdWorld:
         camera: Camera,
         camera_from_world: FloatArray,
         start_shape: FloatArray,
-        pinned_ids: np.ndarray,
-        patch_groups: Sequence[np.ndarray] = (),
+        pinned_ids: IntArray,
+        patch_groups: Sequence[IntArray] = (),
         known_points: FloatArray,
         config: Any,
     ) -> FloatArray:

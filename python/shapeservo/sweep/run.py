@@ -18,13 +18,16 @@ import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
-from shapeservo.scenario import Scenario
-from shapeservo.sweep.spec import Combination
+from shapeservo._validate import FloatArray
+from shapeservo.sweep.spec import Combination, run_folder
+
+if TYPE_CHECKING:
+    from shapeservo.scenario import Scenario
 
 __all__ = [
     "RunFn",
@@ -50,7 +53,7 @@ class RunSpec:
     @property
     def folder(self) -> str:
         """The run's folder relative to the sweep folder."""
-        return f"runs/{self.combination.name}/seed-{self.seed}"
+        return run_folder(self.combination, self.seed)
 
 
 @dataclass
@@ -63,7 +66,7 @@ class RunRecord:
     assignments: dict[str, Any]
     fingerprint: str
     result: dict[str, Any] | None
-    arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    arrays: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     reason: str | None = None  # None: converged
     message: str = ""
     wall_s: float = float("nan")
@@ -90,7 +93,7 @@ class RunRecord:
         }
 
 
-RunOutput = tuple[dict[str, Any], dict[str, np.ndarray]]
+RunOutput = tuple[dict[str, Any], dict[str, FloatArray]]
 #: What a worker calls for one run: the result fields and the arrays to store.
 RunFn = Callable[[RunSpec], RunOutput]
 
