@@ -15,19 +15,25 @@
 //!   iterations so that an old lead does not hide a new slowdown); it ends
 //!   when the lateness turns positive, and a solo stretch follows.
 //!
-//! The back-off doubles (up to [`MAX_BACKOFF`]) when a team stretch ended
-//! no longer than the solo stretch before it, and falls back to
-//! [`MIN_BACKOFF`] when it lasted longer: under contention the team is
-//! tried about once per [`MAX_BACKOFF`] iterations, on a quiet machine the
-//! team runs but for a few solo iterations after each hiccup. Which thread
-//! runs which iterations never changes a result (see `parallel`).
+//! The back-off grows [`BACKOFF_GROWTH`]-fold (up to [`MAX_BACKOFF`]) when a
+//! team stretch ended no longer than the solo stretch before it, and falls
+//! back to [`MIN_BACKOFF`] when it lasted longer: under contention the team
+//! is tried about once per [`MAX_BACKOFF`] iterations (a failed try costs
+//! about one slow team iteration, ~2 ms against ~0.4 ms alone at 10,000
+//! particles, so a try per 1,024 iterations costs under 1 %); on a quiet
+//! machine the team runs but for a few solo iterations after each hiccup.
+//! Which thread runs which iterations never changes a result (see
+//! `parallel`).
 
 use std::time::Instant;
 
 /// The shortest solo stretch (iterations).
 pub(crate) const MIN_BACKOFF: u32 = 2;
 /// The longest solo stretch (iterations).
-pub(crate) const MAX_BACKOFF: u32 = 256;
+pub(crate) const MAX_BACKOFF: u32 = 1024;
+/// The factor by which a failed try of the team lengthens the next solo
+/// stretch (4: the longest is reached after 5 tries, ~700 iterations).
+const BACKOFF_GROWTH: u32 = 4;
 /// Lateness forgiven at the start of a team stretch, in reference iterations
 /// (the sleeping threads take tens of µs to wake).
 const ALLOWANCE: f64 = 0.5;
@@ -136,7 +142,8 @@ impl Pacer {
         if self.acc_ns <= 0.0 {
             return false;
         }
-        self.backoff = if self.stretch > self.backoff { MIN_BACKOFF } else { (2 * self.backoff).min(MAX_BACKOFF) };
+        self.backoff =
+            if self.stretch > self.backoff { MIN_BACKOFF } else { (BACKOFF_GROWTH * self.backoff).min(MAX_BACKOFF) };
         true
     }
 }

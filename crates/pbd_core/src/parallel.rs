@@ -186,12 +186,22 @@ pub(crate) struct Team<'a> {
     solo: Cell<bool>,
     /// Leader: iterations run alone since the others began to sit out.
     solo_iters: Cell<usize>,
+    /// Leader of a paced team that started alone: starts the other threads
+    /// (taken at their first team iteration, so that a call run wholly alone
+    /// never waits for a thread that lost its core to wake and exit).
+    spawn: Cell<Option<&'a (dyn Fn() + 'a)>>,
 }
 
 impl<'a> Team<'a> {
-    fn new(thread: usize, barrier: &'a Barrier, pacer: Option<&'a mut Pacer>) -> Self {
+    fn new(
+        thread: usize,
+        barrier: &'a Barrier,
+        pacer: Option<&'a mut Pacer>,
+        spawn: Option<&'a (dyn Fn() + 'a)>,
+    ) -> Self {
         let solo = pacer.as_ref().is_some_and(|p| p.solo());
-        Self { thread, barrier, pacer: pacer.map(RefCell::new), solo: Cell::new(solo), solo_iters: Cell::new(0) }
+        let (pacer, solo_iters, spawn) = (pacer.map(RefCell::new), Cell::new(0), Cell::new(spawn));
+        Self { thread, barrier, pacer, solo: Cell::new(solo), solo_iters, spawn }
     }
 
     /// This thread's index, 0 for the calling thread.
@@ -282,14 +292,17 @@ impl<'a> Team<'a> {
     /// Ends a paced loop (on every thread): the leader wakes the threads
     /// that sat out its last stretch.
     pub(crate) fn finish(&self) -> Result<(), Halt> {
-        if self.solo.get() && self.solo_iters.get() > 0 {
-            self.rejoin()?;
+        if self.solo.get() && self.solo_iters.get() > 0 && self.spawn.get().is_none() {
+            self.rejoin()?; // (threads never started are not waiting)
         }
         Ok(())
     }
 
     /// Leader: tells the threads sitting out how many iterations it ran and wakes them.
     fn rejoin(&self) -> Result<(), Halt> {
+        if let Some(spawn) = self.spawn.take() {
+            spawn(); // they start at iteration 0, which they sit out (`solo_from` = 0)
+        }
         self.barrier.caught_up.store(self.solo_iters.replace(0), Ordering::Release);
         self.solo.set(false);
         self.barrier.wait()
@@ -325,25 +338,33 @@ pub(crate) fn run_paced_team<T: Send>(threads: usize, pacer: &mut Pacer, work: i
 
 fn run<T: Send>(threads: usize, mut pacer: Option<&mut Pacer>, work: impl Fn(&Team<'_>) -> T + Sync) -> T {
     let barrier = Barrier::new(threads.clamp(1, MAX_TEAM));
-    let run = |thread: usize, pacer: Option<&mut Pacer>| {
+    let run = |thread: usize, pacer: Option<&mut Pacer>, spawn: Option<&dyn Fn()>| {
         let _guard = HaltOnPanic(&barrier);
-        work(&Team::new(thread, &barrier, pacer))
+        work(&Team::new(thread, &barrier, pacer, spawn))
     };
     if barrier.threads == 1 {
-        return run(0, None);
+        return run(0, None, None);
     }
+    let mut alone = false;
     if let Some(p) = pacer.as_deref_mut() {
         p.begin();
-        if p.solo() {
+        alone = p.solo();
+        if alone {
             barrier.solo_from.store(0, Ordering::Relaxed); // published by the spawns
         }
     }
     std::thread::scope(|scope| {
         let run = &run;
-        for t in 1..barrier.threads {
-            scope.spawn(move || run(t, None));
+        let spawn = || {
+            for t in 1..barrier.threads {
+                scope.spawn(move || run(t, None, None));
+            }
+        };
+        if alone {
+            return run(0, pacer, Some(&spawn));
         }
-        run(0, pacer)
+        spawn();
+        run(0, pacer, None)
     })
 }
 
