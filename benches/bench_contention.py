@@ -6,7 +6,10 @@ script starts a pure-Python busy loop pinned to CPU 0, then alternates child
 processes that time the 100 x 100 grid, 100 iterations (ε = 0), with
 ``RAYON_NUM_THREADS=2`` and ``=1`` (``bench_tracking.py --only-big``), and
 prints the median per-iteration time of each over the rounds. Run it on an
-otherwise quiet machine; the load average is printed for reference.
+otherwise quiet machine; the load average is printed for reference. Each child
+is a fresh process, so the team's pacer (``pbd_core::pace``, which hands the
+iterations to one thread while the team is the slower) learns from nothing in
+each: its first tries of the team fall in the warm-up call.
 
 Usage::
 
