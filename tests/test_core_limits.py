@@ -79,11 +79,19 @@ _HEAVY_CONSTRUCTOR = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from shapeservo import Template
+    from shapeservo import ShapeTracker, Template
+    from shapeservo import synthetic as syn
+    how = sys.argv[1]
     points = np.random.default_rng(0).uniform(-1.0, 1.0, (200_000, 3)) * [1.0, 1.0, 0.0]
+    sheet = Template.grid(500, 500, 1.0, 1.0) if how == "tracker" else None
     print("ready", flush=True)
     try:
-        Template.grid(1000, 1000, 1.0, 1.0) if sys.argv[1] == "grid" else Template(points)
+        if how == "grid":
+            Template.grid(1000, 1000, 1.0, 1.0)
+        elif how == "delaunay":
+            Template(points)
+        else:
+            ShapeTracker(sheet, syn.default_camera())  # the colourings of 250,000 particles
     except KeyboardInterrupt:
         print(f"interrupted at={time.monotonic()}", flush=True)
         sys.exit(0)
@@ -116,8 +124,8 @@ def test_ctrl_c_stops_a_long_track_with_keyboard_interrupt() -> None:
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")
-@pytest.mark.parametrize("how", ["grid", "delaunay"])
-def test_ctrl_c_stops_a_long_template_construction(how: str) -> None:
+@pytest.mark.parametrize("how", ["grid", "delaunay", "tracker"])
+def test_ctrl_c_stops_a_long_construction(how: str) -> None:
     _, latency = _sigint_after_ready(_HEAVY_CONSTRUCTOR, how)  # seconds of work without the signal
     assert latency < 2.0, f"{how}: KeyboardInterrupt came {latency:.2f} s after SIGINT"  # ~20-300 ms expected
 

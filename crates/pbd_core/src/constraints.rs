@@ -10,9 +10,11 @@
 
 use std::ops::Range;
 
+use crate::error::{self, Error};
 use crate::packed::{self, pack, unpack, Packed};
 use crate::parallel::{self, Halt, SharedParticles, Team};
 use crate::template::{Template, Vec3};
+use crate::tracker::{StopCheck, NEVER_STOP};
 
 /// α of eq. (2): equal masses.
 pub const ALPHA: f64 = 0.5;
@@ -42,10 +44,17 @@ pub struct Constraints {
 impl Constraints {
     /// A- (strength 1) and B-constraints (strength β) of the template, coloured greedily.
     pub fn from_template(template: &Template) -> Self {
+        Self::from_template_with_stop(template, NEVER_STOP).expect("NEVER_STOP never stops")
+    }
+
+    /// [`Self::from_template`] that asks `stop` every 1,024 constraints of
+    /// the colouring and returns [`Error::Interrupted`] when it says yes (a
+    /// million-particle template takes seconds).
+    pub fn from_template_with_stop(template: &Template, stop: StopCheck<'_>) -> error::Result<Self> {
         let beta = template.bending();
         let pairs: Vec<([usize; 2], f64)> =
             template.edges_a().iter().map(|&e| (e, 1.0)).chain(template.edges_b().iter().map(|&e| (e, beta))).collect();
-        Self::from_pairs(template.rest(), &pairs)
+        Self::from_pairs_with_stop(template.rest(), &pairs, stop)
     }
 
     /// Constraints between the given pairs, with rest lengths from `rest` and
@@ -53,6 +62,15 @@ impl Constraints {
     /// Pairs of each distinct strength are coloured separately (in order of
     /// first appearance), then every group is sorted by its smaller index.
     pub fn from_pairs(rest: &[Vec3], pairs: &[([usize; 2], f64)]) -> Self {
+        Self::from_pairs_with_stop(rest, pairs, NEVER_STOP).expect("NEVER_STOP never stops")
+    }
+
+    /// [`Self::from_pairs`] that can be stopped as [`Self::from_template_with_stop`].
+    pub fn from_pairs_with_stop(
+        rest: &[Vec3],
+        pairs: &[([usize; 2], f64)],
+        stop: StopCheck<'_>,
+    ) -> error::Result<Self> {
         let mut strengths: Vec<u64> = Vec::new();
         for p in pairs {
             if !strengths.contains(&p.1.to_bits()) {
@@ -68,7 +86,7 @@ impl Constraints {
                 .filter(|p| p.1.to_bits() == strength.to_bits())
                 .map(|p| [p.0[0].min(p.0[1]), p.0[0].max(p.0[1])])
                 .collect();
-            let colours = greedy_colouring(rest.len(), class.iter().copied());
+            let colours = greedy_colouring_with_stop(rest.len(), class.iter().copied(), stop)?;
             let mut order: Vec<usize> = (0..class.len()).collect();
             order.sort_by_key(|&k| (colours[k], class[k]));
             for chunk in order.chunk_by(|&a, &b| colours[a] == colours[b]) {
@@ -77,13 +95,13 @@ impl Constraints {
                 sorted.extend(chunk.iter().map(|&k| class[k]));
             }
         }
-        Self {
+        Ok(Self {
             offsets: sorted.iter().map(|p| p.map(packed::offset)).collect(),
             rest_m: sorted.iter().map(|p| (rest[p[0]] - rest[p[1]]).norm()).collect(),
             groups,
             group_gain,
             n_particles: rest.len(),
-        }
+        })
     }
 
     /// Number of constraints.
@@ -220,15 +238,29 @@ impl Constraints {
 /// Deterministic greedy colouring: each constraint, in order, takes the
 /// smallest colour that neither of its particles already has.
 pub fn greedy_colouring(n: usize, pairs: impl Iterator<Item = [usize; 2]>) -> Vec<usize> {
+    greedy_colouring_with_stop(n, pairs, NEVER_STOP).expect("NEVER_STOP never stops")
+}
+
+/// [`greedy_colouring`] that asks `stop` every 1,024 pairs and returns
+/// [`Error::Interrupted`] when it says yes.
+pub fn greedy_colouring_with_stop(
+    n: usize,
+    pairs: impl Iterator<Item = [usize; 2]>,
+    stop: StopCheck<'_>,
+) -> error::Result<Vec<usize>> {
     let mut used: Vec<Vec<u64>> = vec![Vec::new(); n];
     pairs
-        .map(|[i, j]| {
+        .enumerate()
+        .map(|(k, [i, j])| {
+            if k.is_multiple_of(1024) && stop() {
+                return Err(Error::Interrupted);
+            }
             let colour = (0..=pairs_bound(&used[i], &used[j]))
                 .find(|&c| !has_bit(&used[i], c) && !has_bit(&used[j], c))
                 .expect("a colour beyond every used one is free");
             set_bit(&mut used[i], colour);
             set_bit(&mut used[j], colour);
-            colour
+            Ok(colour)
         })
         .collect()
 }

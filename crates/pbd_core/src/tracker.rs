@@ -240,11 +240,19 @@ struct Workspace {
 impl Tracker {
     /// A tracker for the template, starting from its rest shape.
     pub fn new(template: &Template, params: TrackerParams) -> Result<Self> {
+        Self::new_with_stop(template, params, NEVER_STOP)
+    }
+
+    /// [`Self::new`] that asks `stop` now and then and returns
+    /// [`Error::Interrupted`] when it says yes (the colouring of a
+    /// million-particle template takes seconds).
+    pub fn new_with_stop(template: &Template, params: TrackerParams, stop: StopCheck<'_>) -> Result<Self> {
         params.validate()?;
         let n = template.len();
+        let init = template.with_bending(DEFAULT_INIT_BENDING)?;
         Ok(Self {
-            constraints: Constraints::from_template(template),
-            init_constraints: Constraints::from_template(&template.with_bending(DEFAULT_INIT_BENDING)?),
+            constraints: Constraints::from_template_with_stop(template, stop)?,
+            init_constraints: Constraints::from_template_with_stop(&init, stop)?,
             rest: template.rest().to_vec(),
             params,
             work: Workspace {
@@ -260,7 +268,13 @@ impl Tracker {
 
     /// Sets β of the from-scratch inference (see [`DEFAULT_INIT_BENDING`]).
     pub fn set_init_bending(&mut self, template: &Template, bending: f64) -> Result<()> {
-        self.init_constraints = Constraints::from_template(&template.with_bending(bending)?);
+        self.set_init_bending_with_stop(template, bending, NEVER_STOP)
+    }
+
+    /// [`Self::set_init_bending`] that can be stopped as [`Self::new_with_stop`]
+    /// (the tracker is unchanged then).
+    pub fn set_init_bending_with_stop(&mut self, template: &Template, bending: f64, stop: StopCheck<'_>) -> Result<()> {
+        self.init_constraints = Constraints::from_template_with_stop(&template.with_bending(bending)?, stop)?;
         Ok(())
     }
 

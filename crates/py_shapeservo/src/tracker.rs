@@ -5,7 +5,7 @@ use pbd_core::refine::{infer_refined, refine_tracked, PixelScale, RefineOutcome,
 use pbd_core::{FitQuality, KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};
 use pyo3::prelude::*;
 
-use crate::convert::{busy, ids, points, points_to_py, run, run_stoppable, CoreError};
+use crate::convert::{busy, ids, points, points_to_py, run_stoppable, CoreError};
 use crate::refine::{refine_params, refinement_to_py, Refinement};
 use crate::template::TemplateCore;
 
@@ -57,9 +57,9 @@ impl TrackerCore {
         )?;
         let (fx, fy, skew) = pixel_scale;
         let template = &template.inner;
-        let (inner, refiner) = run(py, || {
-            let mut inner = Tracker::new(template, params)?;
-            inner.set_init_bending(template, init_bending)?;
+        let (inner, refiner) = run_stoppable(py, |stop| {
+            let mut inner = Tracker::new_with_stop(template, params, stop)?;
+            inner.set_init_bending_with_stop(template, init_bending, stop)?;
             let refiner = Refiner::new(template, PixelScale::new(fx, fy, skew)?, refine)?;
             Ok((inner, refiner))
         })?;
