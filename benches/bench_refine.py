@@ -1,9 +1,9 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
-    python benches/bench_refine.py [--repeats 5]
+    python benches/bench_refine.py [--repeats 5] [--big]
 
-Sheets of 90 (9 x 10) and 10,000 (100 x 100) particles rolled on a cylinder
-(1/r = 5 /m), every particle seen with 1 px noise (seed 100).
+Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles
+rolled on a cylinder (1/r = 5 /m), every particle seen with 1 px noise (seed 100).
 """
 
 from __future__ import annotations
@@ -40,9 +40,10 @@ def bench(rows: int, cols: int, repeats: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--big", action="store_true", help="also the 10,000-particle sheet")
     args = parser.parse_args()
     print("particles  from scratch (median time, RMSE)")
-    for rows, cols in ((9, 10), (100, 100)):
+    for rows, cols in ((9, 10), (100, 100))[: 2 if args.big else 1]:
         print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2)))
 
 

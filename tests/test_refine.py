@@ -6,10 +6,11 @@ The synthetic truth is an exact isometric roll of the sheet (not the model's
 own equations), but it is still a clean cylinder: held-out real sequences
 decide how well the method generalises.
 
-Issue 12's bars that the refinement does NOT meet yet are asserted at what it
-achieves (a regression guard), with the bar in a comment: noise-free 0.17-0.21 mm
-(bar 0.1), 1 px worst seed 2.5-3.2 mm (bar 2.0; Particle-SfT alone: 2.1-2.7),
-Kinect 3.65 mm (bar 3.0; Particle-SfT alone: 3.48).
+Issue 12's bars that the refinement does NOT meet are asserted at what it
+achieves (a regression guard), with the bar in a comment: 1 px worst seed
+2.6 / 3.0 mm (bar 2.0; Particle-SfT alone 2.1 / 2.7; the Cramer-Rao bound of an
+unbiased fit puts the median worst of 10 draws at 2.0 / 2.3 mm, see
+benches/refine_crb.py), Kinect 3.69 mm (bar 3.0; Particle-SfT alone: 3.48).
 """
 
 from __future__ import annotations
@@ -27,10 +28,7 @@ SEEDS = range(100, 110)
 def _pixels(camera, truth, *, sigma_px: float, seed: int, outliers: float = 0.0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     px = syn.observe(camera, truth, np.arange(len(truth)), sigma_px=sigma_px, rng=rng)
-    if outliers:
-        bad = rng.choice(len(truth), size=round(outliers * len(truth)), replace=False)
-        px[bad] = rng.uniform([0, 0], [640, 480], size=(len(bad), 2))
-    return px
+    return syn.with_random_matches(px, fraction=outliers, size=(640, 480), rng=rng) if outliers else px
 
 
 def _scratch_error(sheet, camera, truth, **kw) -> float:
@@ -41,30 +39,33 @@ def _scratch_error(sheet, camera, truth, **kw) -> float:
 
 
 @pytest.mark.parametrize("curvature", [5.0, -5.0])
-def test_noise_free_cylinder_within_0_25mm_and_3x_better_than_pbd(sheet, camera, curvature: float) -> None:
-    # issue 12's bar is 0.1 mm; the rest lengths of the mesh edges are chords that an
-    # isometric bend shortens (l^3 / 24 r^2 = 0.04 mm per edge here), which the fit does not model
+def test_noise_free_cylinder_within_0_1mm_and_10x_better_than_pbd(sheet, camera, curvature: float) -> None:
+    # measured 0.003 / 0.004 mm (Particle-SfT 0.52 / 0.63); holding the flat rest lengths
+    # instead of the bent chords (0.04 mm shorter per edge here) left 0.17 / 0.21 mm
     truth = syn.cylinder_bend(sheet.rest, curvature)
     refined = _scratch_error(sheet, camera, truth, sigma_px=0.0, seed=0)
     pbd = ShapeTracker(sheet, camera).initialize(camera.project(truth), np.arange(sheet.n), refine=False)
-    assert refined <= 0.25 * MM
-    assert refined * 2.5 < syn.rmse(pbd, truth)
+    assert refined <= 0.1 * MM
+    assert refined * 10 < syn.rmse(pbd, truth)
 
 
 @pytest.mark.parametrize("curvature", [5.0, -5.0])
-def test_1px_noise_worst_of_10_seeds_within_3_5mm(sheet, camera, curvature: float) -> None:
-    # issue 12's bar is 2.0 mm, not met: measured 2.53 / 3.19 mm (Particle-SfT alone 2.10 / 2.72)
+def test_1px_noise_worst_of_10_seeds_within_3_3mm(sheet, camera, curvature: float) -> None:
+    # issue 12's bar is 2.0 mm, not met: measured 2.64 / 3.01 mm (Particle-SfT alone 2.10 / 2.73);
+    # the means, 1.65 / 2.30 mm, sit at the Cramer-Rao bound of an unbiased fit (1.48 / 1.84 mm)
     truth = syn.cylinder_bend(sheet.rest, curvature)
     errors = [_scratch_error(sheet, camera, truth, sigma_px=1.0, seed=s) for s in SEEDS]
-    assert max(errors) <= 3.5 * MM, [round(e / MM, 3) for e in errors]
+    assert max(errors) <= 3.3 * MM, [round(e / MM, 3) for e in errors]
+    assert np.mean(errors) <= 2.5 * MM, [round(e / MM, 3) for e in errors]
 
 
 @pytest.mark.parametrize("curvature", [12.0, -12.0])
-def test_tight_bend_within_1mm_and_not_mirrored(sheet, camera, curvature: float) -> None:
+def test_tight_bend_within_0_2mm_and_not_mirrored(sheet, camera, curvature: float) -> None:
+    # issue 12's bar is 1.0 mm; measured 0.06 mm (Particle-SfT alone 1.68)
     truth = syn.cylinder_bend(sheet.rest, curvature)
     tracker = ShapeTracker(sheet, camera)
     shape = tracker.initialize(camera.project(truth), np.arange(sheet.n), refine=True)
-    assert syn.rmse(shape, truth) <= 1.0 * MM
+    assert syn.rmse(shape, truth) <= 0.2 * MM
     assert syn.rmse(shape, syn.cylinder_bend(sheet.rest, -curvature)) > 50 * MM
 
 
@@ -88,7 +89,7 @@ def test_wrong_matches_are_screened_out_of_the_start(sheet, camera) -> None:
 
 
 def test_kinect_mean_rmse_with_refinement_within_3_8mm() -> None:
-    # issue 12's bar is 3.0 mm, not met: 3.65 mm with refinement, 3.48 mm without
+    # issue 12's bar is 3.0 mm, not met: 3.69 mm with refinement, 3.48 mm without
     report = evaluation.eval_sft(kinect_path_or_skip(), refine=True)
     per_frame = ", ".join(f"{f.pbd_rmse_mm:.2f}->{f.rmse_mm:.2f}" for f in report.frames)
     assert report.mean_rmse_mm <= 3.8, per_frame

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shapeservo._validate import FloatArray, IntArray, choice, integer, points
+from shapeservo._validate import FloatArray, IntArray, choice, float_array, integer, points, real
 from shapeservo.camera import Camera
 from shapeservo.template import Template
 
@@ -44,6 +44,21 @@ def observe(
     """Pixels of the given particles with Gaussian noise of sigma_px."""
     px = camera.project(shape[ids])
     return px + rng.normal(0.0, sigma_px, px.shape) if sigma_px > 0 else px
+
+
+def with_random_matches(
+    pixels: FloatArray, *, fraction: float, size: tuple[int, int], rng: np.random.Generator
+) -> FloatArray:
+    """A copy of ``pixels`` with ``fraction`` of the rows (rounded) replaced by uniform random pixels.
+
+    ``size`` is the image's (width, height); the wrong matches of the outlier tests.
+    """
+    px = float_array("pixels", pixels, (None, 2))
+    count = round(real("fraction", fraction, 0.0, 1.0) * len(px))
+    bad = rng.choice(len(px), size=count, replace=False)
+    out = px.copy()
+    out[bad] = rng.uniform([0, 0], size, size=(count, 2))
+    return out
 
 
 def grid_patch(rows: int, cols: int, *, side: str, size: int = 2) -> IntArray:

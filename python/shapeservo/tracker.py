@@ -34,8 +34,9 @@ class RefineParams:
         max_iters: most Levenberg-Marquardt steps.
         stiffness: k, the weight of an edge's length error against a reprojection
             error at the mean depth (the penalty weight is k f / z, pixels per metre).
-        bending: b, the weight of the bending energy (cotangent Laplacian of the
-            rest mesh, weight b f / z); 0 turns it off.
+        bending: b, the weight of an optional bending energy (cotangent Laplacian of
+            the rest mesh, weight b f / z): a prior toward flat; 0 (the default) turns it
+            off, leaving the maximum-likelihood fit.
         loss: robust loss of the reprojection errors: "cauchy", "huber" or "squared".
         scale_px: the robust loss's scale c in pixels (unused by "squared").
         tolerance: relative decrease of the objective below which the fit has converged.

@@ -41,6 +41,25 @@ fn refinement_removes_most_of_the_bending_prior_bias_on_a_tight_bend() {
 }
 
 #[test]
+fn noise_free_bends_are_fitted_to_a_hundredth_of_a_millimetre_with_the_chord_lengths() {
+    // Holding the flat rest lengths (not the bent chords) left 0.17 / 0.21 mm here.
+    let template = a4_grid();
+    let ids: Vec<usize> = (0..template.len()).collect();
+    for kappa in [5.0, -5.0] {
+        let truth = bend(template.rest(), kappa, 0.5);
+        let obs = observe(&truth, &ids, 0.0, &mut rng(0));
+        let mut tracker = Tracker::new(&template, TrackerParams::default()).unwrap();
+        let mut r = refiner(RefineParams::default());
+        let (_, outcome) =
+            infer_refined(&mut tracker, &mut r, &obs, &KnownPoints::default(), &scratch_params(), NEVER_STOP).unwrap();
+        assert!(outcome.converged(), "{outcome:?}");
+        let error = rmse(tracker.shape(), &truth);
+        assert!(error < 2e-5, "1/r = {kappa}: {error} m");
+        assert!(outcome.max_strain < 1e-6, "{}", outcome.max_strain);
+    }
+}
+
+#[test]
 fn a_refinement_that_runs_out_of_steps_leaves_the_shape_as_it_was() {
     let template = a4_grid();
     let truth = bend(template.rest(), 5.0, 0.5);

@@ -1,0 +1,189 @@
+//! The sparse normal matrix of the Levenberg-Marquardt loop and its Cholesky structure.
+
+use faer::dyn_stack::{MemBuffer, StackReq};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
+};
+use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::SymbolicSparseColMatRef;
+use faer::{Par, Side, Spec};
+use nalgebra::Matrix3;
+
+use super::stencil::Stencil;
+use crate::error::{Error, Result};
+use crate::template::Vec3;
+
+/// The sparse normal matrix H (upper triangle, CSC) over the free particles,
+/// its symbolic Cholesky factorisation and every buffer of the loop.
+pub(super) struct Normal {
+    /// Block index of each particle, or `usize::MAX` when it is known (fixed).
+    pub(super) block: Vec<usize>,
+    pub(super) col_ptr: Vec<usize>,
+    pub(super) row_idx: Vec<usize>,
+    /// Slot of each edge's off-diagonal block in its column block (`usize::MAX`: not both free).
+    pub(super) edge_slot: Vec<usize>,
+    /// Off-diagonal blocks above the diagonal in each column block.
+    pub(super) upper_count: Vec<usize>,
+    pub(super) symbolic: SymbolicCholesky<usize>,
+    /// LᵀL of the bending term (unit weight), in the layout of `hessian`.
+    pub(super) bending: Vec<f64>,
+    pub(super) hessian: Vec<f64>,
+    pub(super) damped: Vec<f64>,
+    pub(super) factor: Vec<f64>,
+    pub(super) gradient: Vec<f64>,
+    pub(super) step: Vec<f64>,
+    pub(super) scaling: Vec<f64>,
+    pub(super) trial: Vec<Vec3>,
+    pub(super) stack: MemBuffer,
+}
+
+impl std::fmt::Debug for Normal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Normal")
+            .field("unknowns", &self.gradient.len())
+            .field("nnz", &self.hessian.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Normal {
+    pub(super) fn new(n: usize, edges: &[[usize; 2]], stencils: &[Stencil], known_sorted: &[usize]) -> Result<Self> {
+        let mut block = vec![usize::MAX; n];
+        let mut free = 0;
+        for (i, b) in block.iter_mut().enumerate() {
+            if known_sorted.binary_search(&i).is_err() {
+                *b = free;
+                free += 1;
+            }
+        }
+        // For every column block, the lower-numbered free blocks it is coupled with
+        // (by a mesh edge or by sharing a bending stencil), sorted and unique.
+        let mut above: Vec<Vec<usize>> = vec![Vec::new(); free];
+        let stencil_pairs = stencils.iter().flat_map(|s| {
+            s.members().flat_map(move |(a, _)| s.members().map(move |(b, _)| [a, b])).filter(|[a, b]| a < b)
+        });
+        for [i, j] in edges.iter().copied().chain(stencil_pairs) {
+            let (bi, bj) = (block[i], block[j]);
+            if bi != usize::MAX && bj != usize::MAX {
+                above[bi.max(bj)].push(bi.min(bj));
+            }
+        }
+        for list in &mut above {
+            list.sort_unstable();
+            list.dedup();
+        }
+        let slot = |r: usize, c: usize| above[c].binary_search(&r).expect("every coupled pair has a slot");
+        let edge_slot = edges
+            .iter()
+            .map(|&[i, j]| {
+                let (bi, bj) = (block[i], block[j]);
+                if bi == usize::MAX || bj == usize::MAX {
+                    usize::MAX
+                } else {
+                    slot(bi.min(bj), bi.max(bj))
+                }
+            })
+            .collect();
+        let (mut col_ptr, mut row_idx) = (Vec::with_capacity(3 * free + 1), Vec::new());
+        col_ptr.push(0);
+        for (c_block, list) in above.iter().enumerate() {
+            for c in 0..3 {
+                row_idx.extend(list.iter().flat_map(|&r_block| 3 * r_block..3 * r_block + 3));
+                row_idx.extend(3 * c_block..=3 * c_block + c);
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let dim = 3 * free;
+        let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+        let symbolic = factorize_symbolic_cholesky(
+            pattern,
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams {
+                // Supernodal (dense blocks) even where faer's flop estimate picks the
+                // simplicial variant: 1.5 x faster on the 90-particle sheet.
+                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                ..CholeskySymbolicParams::default()
+            },
+        )
+        .map_err(|e| Error::Underdetermined(format!("refinement: symbolic factorisation failed ({e:?})")))?;
+        let scratch = StackReq::any_of(&[
+            symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()),
+            symbolic.solve_in_place_scratch::<f64>(1, Par::Seq),
+        ]);
+        let nnz = row_idx.len();
+        let mut normal = Self {
+            bending: vec![0.0; nnz],
+            upper_count: above.iter().map(Vec::len).collect(),
+            block,
+            col_ptr,
+            row_idx,
+            edge_slot,
+            factor: vec![0.0; symbolic.len_val()],
+            symbolic,
+            hessian: vec![0.0; nnz],
+            damped: vec![0.0; nnz],
+            gradient: vec![0.0; dim],
+            step: vec![0.0; dim],
+            scaling: vec![0.0; dim],
+            trial: vec![Vec3::zeros(); n],
+            stack: MemBuffer::new(scratch),
+        };
+        normal.fill_bending(stencils, &above);
+        Ok(normal)
+    }
+
+    /// LᵀL of the bending stencils over the free particles (a multiple of I₃ per block).
+    pub(super) fn fill_bending(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
+        for s in stencils {
+            for (a, ca) in s.members() {
+                for (b, cb) in s.members() {
+                    let (ba, bb) = (self.block[a], self.block[b]);
+                    if ba == usize::MAX || bb == usize::MAX || ba > bb {
+                        continue;
+                    }
+                    for c in 0..3 {
+                        let column = self.col_ptr[3 * bb + c];
+                        let index = if ba == bb {
+                            column + 3 * self.upper_count[bb] + c
+                        } else {
+                            column + 3 * above[bb].binary_search(&ba).expect("coupled") + c
+                        };
+                        self.bending[index] += ca * cb;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds a 3 x 3 block at (row block, column block) = (b, b) (upper part only).
+    pub(super) fn add_diagonal(&mut self, b: usize, m: &Matrix3<f64>) {
+        for c in 0..3 {
+            let start = self.col_ptr[3 * b + c] + 3 * self.upper_count[b];
+            for r in 0..=c {
+                self.hessian[start + r] += m[(r, c)];
+            }
+        }
+    }
+
+    /// Adds a 3 x 3 block at the edge's off-diagonal position (rows of the lower block).
+    pub(super) fn add_off_diagonal(&mut self, column_block: usize, slot: usize, m: &Matrix3<f64>) {
+        for c in 0..3 {
+            let start = self.col_ptr[3 * column_block + c] + 3 * slot;
+            for r in 0..3 {
+                self.hessian[start + r] += m[(r, c)];
+            }
+        }
+    }
+
+    pub(super) fn add_gradient(&mut self, b: usize, g: &Vec3) {
+        for (k, v) in g.iter().enumerate() {
+            self.gradient[3 * b + k] += v;
+        }
+    }
+
+    /// Index of the diagonal entry of unknown `j` in the value arrays.
+    pub(super) fn diagonal_index(&self, j: usize) -> usize {
+        self.col_ptr[j + 1] - 1
+    }
+}

@@ -1,0 +1,192 @@
+//! The Levenberg-Marquardt loop.
+
+use faer::dyn_stack::MemStack;
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side, Spec};
+use nalgebra::{Matrix2x3, Matrix3};
+
+use super::normal::Normal;
+use super::problem::Problem;
+use super::{NotConverged, RefineParams};
+use crate::template::Vec3;
+
+/// λ beyond which no descent step exists in floating point.
+const MAX_DAMPING: f64 = 1e16;
+/// Floor of the Marquardt scaling D, relative to the mean diagonal of H.
+const DIAGONAL_FLOOR: f64 = 1e-9;
+
+/// The Levenberg-Marquardt loop over a [`Normal`] structure.
+pub(super) struct Solver<'a> {
+    pub(super) normal: Normal,
+    pub(super) problem: Problem<'a>,
+}
+
+impl Solver<'_> {
+    /// Minimises E from `shape`; `shape` is updated only on convergence.
+    pub(super) fn minimise(&mut self, shape: &mut [Vec3], params: RefineParams) -> Option<NotConverged> {
+        if !self.problem.cost_before.is_finite() {
+            return Some(NotConverged::BehindCamera);
+        }
+        let mut x = std::mem::take(&mut self.normal.trial);
+        x.copy_from_slice(shape);
+        let mut trial = shape.to_vec();
+        let (mut cost, mut lambda, mut nu): (f64, f64, f64) = (self.problem.cost_before, 1e-4, 2.0);
+        self.linearise(&x);
+        let mut result = Some(NotConverged::IterationLimit);
+        while self.problem.iterations < params.max_iters {
+            self.problem.iterations += 1;
+            // H is indefinite where edges are compressed (see `linearise`): a failed
+            // factorisation is a rejected step.
+            let Some(predicted) = self.solve(lambda) else {
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > MAX_DAMPING {
+                    result = Some(NotConverged::Factorisation);
+                    break;
+                }
+                continue;
+            };
+            if predicted <= params.tolerance * cost {
+                result = None;
+                break;
+            }
+            self.apply_step(&x, &mut trial);
+            let trial_cost = self.problem.cost(&trial);
+            let gain = (cost - trial_cost) / predicted;
+            if trial_cost < cost {
+                let decrease = cost - trial_cost;
+                x.copy_from_slice(&trial);
+                self.problem.update_lengths(&x);
+                cost = self.problem.cost(&x);
+                lambda *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+                nu = 2.0;
+                if decrease <= params.tolerance * cost {
+                    result = None;
+                    break;
+                }
+                self.linearise(&x);
+            } else {
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > MAX_DAMPING {
+                    result = Some(NotConverged::Stalled);
+                    break;
+                }
+            }
+        }
+        if result.is_none() {
+            shape.copy_from_slice(&x);
+        }
+        self.normal.trial = x;
+        result
+    }
+
+    /// Fills H, g and the Marquardt scaling D at `x`.
+    pub(super) fn linearise(&mut self, x: &[Vec3]) {
+        let (normal, problem) = (&mut self.normal, &self.problem);
+        let mu2 = problem.mu * problem.mu;
+        for (h, b) in normal.hessian.iter_mut().zip(&normal.bending) {
+            *h = mu2 * b;
+        }
+        normal.gradient.fill(0.0);
+        for s in problem.stencils {
+            let r = s.apply(x) * mu2;
+            for (a, c) in s.members() {
+                if normal.block[a] != usize::MAX {
+                    normal.add_gradient(normal.block[a], &(r * c));
+                }
+            }
+        }
+        for (k, &i) in problem.obs.ids().iter().enumerate() {
+            let b = normal.block[i];
+            let p = x[i];
+            let Some(r) = problem.residual(k, &p) else { continue };
+            if b == usize::MAX {
+                continue;
+            }
+            let weight = problem.loss.eval(r.norm_squared()).1;
+            let (inv_z, inv_z2) = (1.0 / p.z, 1.0 / (p.z * p.z));
+            let projection = Matrix2x3::new(inv_z, 0.0, -p.x * inv_z2, 0.0, inv_z, -p.y * inv_z2);
+            let j = problem.w * projection;
+            normal.add_diagonal(b, &(j.transpose() * j * weight));
+            normal.add_gradient(b, &(j.transpose() * r * weight));
+        }
+        let kappa2 = problem.kappa * problem.kappa;
+        for (e, (&[i, j], l)) in problem.edges.iter().zip(&problem.lengths).enumerate() {
+            let d = x[i] - x[j];
+            let length = d.norm();
+            if length <= f64::MIN_POSITIVE {
+                continue;
+            }
+            let unit = d / length;
+            // The exact Hessian of ½κ²(|d| - c)²: κ²(u uᵀ + (|d| - c)/|d| (I - u uᵀ)).
+            // Gauss-Newton drops the second term, but along lines of sight it is
+            // most of the curvature (a depth change alters lengths only to second
+            // order where the sheet faces the camera); without it LM crawls.
+            let stretch = (length - l) / length;
+            let outer = (unit * unit.transpose() * (1.0 - stretch) + Matrix3::identity() * stretch) * kappa2;
+            let pull = unit * (kappa2 * (length - l));
+            let (bi, bj) = (normal.block[i], normal.block[j]);
+            if bi != usize::MAX {
+                normal.add_diagonal(bi, &outer);
+                normal.add_gradient(bi, &pull);
+            }
+            if bj != usize::MAX {
+                normal.add_diagonal(bj, &outer);
+                normal.add_gradient(bj, &-pull);
+            }
+            if bi != usize::MAX && bj != usize::MAX {
+                normal.add_off_diagonal(bi.max(bj), normal.edge_slot[e], &-outer);
+            }
+        }
+        let dim = normal.gradient.len();
+        let mean = (0..dim).map(|j| normal.hessian[normal.diagonal_index(j)]).sum::<f64>() / dim.max(1) as f64;
+        for j in 0..dim {
+            normal.scaling[j] = normal.hessian[normal.diagonal_index(j)].max(DIAGONAL_FLOOR * mean);
+        }
+    }
+
+    /// Solves (H + λD) δ = -g; returns the predicted decrease ½ δᵀ(λDδ - g),
+    /// or None when the factorisation fails.
+    pub(super) fn solve(&mut self, lambda: f64) -> Option<f64> {
+        let normal = &mut self.normal;
+        normal.damped.copy_from_slice(&normal.hessian);
+        for j in 0..normal.gradient.len() {
+            let index = normal.diagonal_index(j);
+            normal.damped[index] += lambda * normal.scaling[j];
+        }
+        let dim = normal.gradient.len();
+        let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &normal.col_ptr, None, &normal.row_idx);
+        let matrix = SparseColMatRef::new(pattern, &normal.damped);
+        let stack = MemStack::new(&mut normal.stack);
+        let llt = normal
+            .symbolic
+            .factorize_numeric_llt(
+                &mut normal.factor,
+                matrix,
+                Side::Upper,
+                LltRegularization::default(),
+                Par::Seq,
+                stack,
+                Spec::default(),
+            )
+            .ok()?;
+        for (s, g) in normal.step.iter_mut().zip(&normal.gradient) {
+            *s = -g;
+        }
+        let rhs = MatMut::from_column_major_slice_mut(&mut normal.step, dim, 1);
+        llt.solve_in_place_with_conj(Conj::No, rhs, Par::Seq, MemStack::new(&mut normal.stack));
+        let predicted: f64 = (0..dim)
+            .map(|j| normal.step[j] * (lambda * normal.scaling[j] * normal.step[j] - normal.gradient[j]))
+            .sum::<f64>()
+            * 0.5;
+        predicted.is_finite().then_some(predicted)
+    }
+
+    pub(super) fn apply_step(&self, x: &[Vec3], trial: &mut [Vec3]) {
+        for ((t, p), &b) in trial.iter_mut().zip(x).zip(&self.normal.block) {
+            *t = if b == usize::MAX { *p } else { p + Vec3::from_column_slice(&self.normal.step[3 * b..3 * b + 3]) };
+        }
+    }
+}
