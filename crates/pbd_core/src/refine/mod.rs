@@ -64,7 +64,7 @@
 //! unknowns, then only the numeric factorisation is redone per iteration into
 //! pre-allocated storage: the loop does not allocate. A step is accepted when
 //! it lowers E and keeps every visible particle in front of the camera;
-//! λ follows Nielsen's rule (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν,
+//! λ starts at 1 and follows Nielsen's rule (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν,
 //! ν ← 2ν on failure, ϱ the ratio of actual to predicted decrease).
 //!
 //! **Stopping rule.** Converged when the predicted decrease of the Gauss-Newton

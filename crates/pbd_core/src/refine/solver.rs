@@ -13,6 +13,12 @@ use crate::template::Vec3;
 
 /// λ beyond which no descent step exists in floating point.
 const MAX_DAMPING: f64 = 1e16;
+/// λ of the first step, relative to D = diag(H): the Particle-SfT start is far
+/// from the fit in the metric of the stiff edge terms (its cost is 50-100 x the
+/// final one) and H is indefinite there, so small λ only fails to factorise
+/// (1 instead of 1e-4: 13 % fewer steps, measured over noise seeds 100-109 at
+/// 1/r = ±5 /m; the fits it converges to are the same).
+const INITIAL_DAMPING: f64 = 1.0;
 /// Floor of the Marquardt scaling D, relative to the mean diagonal of H.
 const DIAGONAL_FLOOR: f64 = 1e-9;
 
@@ -31,7 +37,7 @@ impl Solver<'_> {
         let mut x = std::mem::take(&mut self.normal.trial);
         x.copy_from_slice(shape);
         let mut trial = shape.to_vec();
-        let (mut cost, mut lambda, mut nu): (f64, f64, f64) = (self.problem.cost_before, 1e-4, 2.0);
+        let (mut cost, mut lambda, mut nu): (f64, f64, f64) = (self.problem.cost_before, INITIAL_DAMPING, 2.0);
         self.linearise(&x);
         let mut result = Some(NotConverged::IterationLimit);
         while self.problem.iterations < params.max_iters {
