@@ -151,3 +151,51 @@ fn fit(flat: &[Point2<f64>], i: usize, members: &[usize]) -> Option<Fit> {
     let weights = (0..members.len()).map(|m| std::array::from_fn(|k| pinv[(k + 1, m)] * factors[k])).collect();
     Some(Fit { members: members.to_vec(), weights })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::template::{project_on_best_fit_plane, Template};
+
+    fn targets(template: &Template, shape: &[Vec3]) -> (Vec<f64>, Vec<f64>) {
+        let (rest, edges) = (template.rest(), template.edges_a());
+        let chords = Chords::new(&project_on_best_fit_plane(rest), rest, edges);
+        let lengths: Vec<f64> = edges.iter().map(|&[i, j]| (rest[i] - rest[j]).norm()).collect();
+        let (mut forms, mut out) = (vec![[0.0; 3]; rest.len()], vec![0.0; edges.len()]);
+        chords.update(shape, edges, &lengths, &mut forms, &mut out);
+        (lengths, out)
+    }
+
+    #[test]
+    fn the_chords_of_a_rolled_grid_are_its_edge_lengths() {
+        let template = Template::grid(8, 10, 0.297, 0.210, 1.0).unwrap();
+        // The quadratic underestimates a circle's curvature over a 2-ring as wide
+        // as 0.8 rad of arc (1/r = 12 /m): 13 % of the correction is left there.
+        for (kappa, share) in [(5.0_f64, 0.03), (-12.0, 0.15)] {
+            let r = 1.0 / kappa;
+            let rolled: Vec<Vec3> = template
+                .rest()
+                .iter()
+                .map(|p| Vec3::new(r * (p.x / r).sin(), p.y, r * (1.0 - (p.x / r).cos())))
+                .collect();
+            let (rest, chords) = targets(&template, &rolled);
+            let (mut worst, mut largest) = (0.0_f64, 0.0_f64);
+            for ((&[i, j], l), c) in template.edges_a().iter().zip(&rest).zip(&chords) {
+                let actual = (rolled[i] - rolled[j]).norm();
+                worst = worst.max((c - actual).abs());
+                largest = largest.max(l - actual);
+            }
+            // The correction l - c is up to 0.04 / 0.2 mm here.
+            assert!(worst <= share * largest, "1/r = {kappa}: chord error {worst} m, correction {largest} m");
+        }
+    }
+
+    #[test]
+    fn a_curved_template_keeps_its_rest_lengths() {
+        let flat = Template::grid(4, 5, 0.2, 0.15, 1.0).unwrap();
+        let curved: Vec<Vec3> = flat.rest().iter().map(|p| Vec3::new(p.x, p.y, 2.0 * p.x * p.x)).collect();
+        let template = Template::new(curved.clone(), flat.triangles().to_vec(), 1.0).unwrap();
+        let (rest, chords) = targets(&template, &curved);
+        assert_eq!(rest, chords);
+    }
+}
