@@ -52,7 +52,7 @@ def test_noise_free_cylinder_within_0_1mm_and_10x_better_than_pbd(sheet, camera,
 @pytest.mark.parametrize("curvature", [5.0, -5.0])
 def test_1px_noise_worst_of_10_seeds_within_3_3mm(sheet, camera, curvature: float) -> None:
     # issue 12's bar is 2.0 mm, not met: measured 2.64 / 3.01 mm (Particle-SfT alone 2.10 / 2.73);
-    # the means, 1.65 / 2.30 mm, sit at the Cramer-Rao bound of an unbiased fit (1.48 / 1.84 mm)
+    # the means, 1.67 / 2.30 mm, are within 12-25 % of the Cramer-Rao bound of an unbiased fit (1.48 / 1.84 mm)
     truth = syn.cylinder_bend(sheet.rest, curvature)
     errors = [_scratch_error(sheet, camera, truth, sigma_px=1.0, seed=s) for s in SEEDS]
     assert max(errors) <= 3.3 * MM, [round(e / MM, 3) for e in errors]
