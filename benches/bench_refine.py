@@ -1,9 +1,9 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
-    python benches/bench_refine.py [--repeats 5] [--big]
+    python benches/bench_refine.py [--repeats 5] [--big] [--curvature 5]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles
-rolled on a cylinder (1/r = 5 /m), every particle seen with 1 px noise (seed 100).
+rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise), every particle seen with 1 px noise (seed 100).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import shapeservo as ss
 from shapeservo import synthetic as syn
 
 
-def bench(rows: int, cols: int, repeats: int) -> str:
+def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
     camera = syn.default_camera()
-    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    truth = syn.cylinder_bend(sheet.rest, curvature)
     ids = np.arange(sheet.n)
     pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
     cells = []
@@ -41,10 +41,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--big", action="store_true", help="also the 10,000-particle sheet")
+    parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
     args = parser.parse_args()
     print("particles  from scratch (median time, RMSE)")
     for rows, cols in ((9, 10), (100, 100))[: 2 if args.big else 1]:
-        print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2)))
+        print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2), args.curvature))
 
 
 if __name__ == "__main__":
