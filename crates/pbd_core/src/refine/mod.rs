@@ -83,6 +83,13 @@
 //! motion (benches/refine_crb.py); the worst of 10 noise draws then has a
 //! median of 2.0 / 2.3 mm. A smaller error under noise needs a prior (such as
 //! b > 0 or Particle-SfT's bending constraints), which biases bent shapes.
+//! The fit is 12-25 % above the bound because the penalty is soft (k = 30):
+//! edge stretch absorbs noise, so on seeds 0-9 the fit from Particle-SfT ends
+//! at a lower E (40-57) than the one from the truth, and below the ½(160 - 35)
+//! ≈ 62 expected of the constrained fit, yet farther from the truth. Stiffer k
+//! makes LM run out of steps; an augmented-Lagrangian (multiplier) loop over
+//! this penalty would reach the hard isometry, but a template with noisy edge
+//! lengths (the Kinect one) then fits worse (k = 300: 3.77 mm against 3.69).
 
 use nalgebra::Vector2;
 
