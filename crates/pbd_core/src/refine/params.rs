@@ -142,11 +142,11 @@ pub struct RefineOutcome {
     /// E of the returned shape.
     pub cost_after: f64,
     /// |r_i| of the returned shape, pixels, one per visible particle (in the
-    /// order of [`Observations::ids`]).
+    /// order of [`Observations::ids`](crate::tracker::Observations::ids)).
     pub residuals_px: Vec<f64>,
     /// The largest |(|x_i - x_j| - l_ij)| / l_ij over the A-constraints of the returned shape.
     pub max_strain: f64,
-    /// Matches left out of the Particle-SfT start as wrong ([`Screen`]; from-scratch inference only).
+    /// Matches left out of the Particle-SfT start as wrong ([`Screen`](super::Screen); from-scratch inference only).
     pub screened_out: usize,
 }
 
