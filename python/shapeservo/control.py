@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from shapeservo import _core
 from shapeservo._validate import MAX_COUNT, FloatArray, IntArray, id_array, integer, number, points, transforms
@@ -21,7 +22,7 @@ class Patch:
     points_ee: FloatArray
 
     @classmethod
-    def from_shape(cls, ids: object, shape: object, camera_from_ee: object) -> Patch:
+    def from_shape(cls, ids: ArrayLike, shape: ArrayLike, camera_from_ee: ArrayLike) -> Patch:
         """Records a grasp: the particles' coordinates in the end-effector frame."""
         poses = transforms("camera_from_ee", camera_from_ee)
         if len(poses) != 1:
@@ -63,13 +64,14 @@ class ShapeController:
         lam: λ in (0, 1), the FSI step toward the desired shape.
         solver_iters: passes of deformation constraints in FSI.
         eps_c: RMS distance (m) below which x^pred snaps to the goal.
-        max_step_m, max_step_rad: linear saturation of each gripper's motion per step.
+        max_step_m: linear saturation of each gripper's translation per step (m).
+        max_step_rad: linear saturation of each gripper's rotation per step (rad).
     """
 
     def __init__(
         self,
         template: Template,
-        patches: Sequence[Patch | tuple[object, object]],
+        patches: Sequence[Patch | tuple[ArrayLike, ArrayLike]],
         *,
         lam: float = 0.2,
         solver_iters: int = 1,
@@ -90,7 +92,7 @@ class ShapeController:
             max_step_rad=number("max_step_rad", max_step_rad),
         )
 
-    def step(self, tracked: object, desired: object, camera_from_ee: object) -> ControlStep:
+    def step(self, tracked: ArrayLike, desired: ArrayLike, camera_from_ee: ArrayLike) -> ControlStep:
         """One control step from the tracked and desired shapes and the grippers' poses (m, 4, 4)."""
         n = self.template.n
         poses = transforms("camera_from_ee", camera_from_ee)
@@ -104,7 +106,7 @@ class ShapeController:
         return out
 
 
-def checked_patches(template: Template, patches: Sequence[Patch | tuple[object, object]]) -> list[Patch]:
+def checked_patches(template: Template, patches: Sequence[Patch | tuple[ArrayLike, ArrayLike]]) -> list[Patch]:
     """The patches of a controller of ``template``, checked (at least one; each valid)."""
     if not isinstance(template, Template):
         raise InputError(f"template must be a shapeservo.Template, got {type(template).__name__}")
@@ -113,9 +115,9 @@ def checked_patches(template: Template, patches: Sequence[Patch | tuple[object, 
     return [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
 
 
-def _as_patch(index: int, patch: Patch | tuple[object, object], n: int) -> Patch:
-    ids: object
-    pts: object
+def _as_patch(index: int, patch: Patch | tuple[ArrayLike, ArrayLike], n: int) -> Patch:
+    ids: ArrayLike
+    pts: ArrayLike
     if isinstance(patch, Patch):
         ids, pts = patch.ids, patch.points_ee
     else:
