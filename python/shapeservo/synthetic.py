@@ -57,7 +57,7 @@ def with_random_matches(
     px = float_array("pixels", pixels, (None, 2))
     count = round(real("fraction", fraction, 0.0, 1.0) * len(px))
     bad = rng.choice(len(px), size=count, replace=False)
-    out = px.copy()
+    out: FloatArray = px.copy()
     out[bad] = rng.uniform([0, 0], size, size=(count, 2))
     return out
 
