@@ -15,6 +15,6 @@ while True: pass' &
 fi
 uptime
 for round in 1 2 3; do
-  echo "round $round, base:"; "$base" 10
-  echo "round $round, new:"; "$new" 10
+  echo "round $round, base:"; "$base" ${CALLS:-10}
+  echo "round $round, new:"; "$new" ${CALLS:-10}
 done
