@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import signal
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -34,6 +35,14 @@ _FUZZ = {"deadline": None, "suppress_health_check": [HealthCheck.too_slow, Healt
 settings.register_profile("ci", max_examples=100, derandomize=True, print_blob=True, **_FUZZ)
 settings.register_profile("long", max_examples=1000, print_blob=True, **_FUZZ)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+# Several tests send SIGINT to a child (Ctrl-C during track(), a constructor, a sweep, the Rerun server)
+# and expect the default reaction. A shell script that starts pytest in the background (`cmd &`) makes
+# it ignore SIGINT, and an ignored signal stays ignored across exec, so those children would never see
+# it. Handled here (not ignored), it is reset to the default in every child.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 # ------------------------------------------------------------------ fixtures
