@@ -4,12 +4,15 @@
 //! join second-order neighbours, i.e. two particles that share a mesh neighbour
 //! but are not joined by an A edge (strength β, the resistance to bending).
 
-use std::collections::{BTreeSet, HashMap, HashSet};
+use std::collections::{BTreeSet, HashSet};
 
 use nalgebra::{Matrix3, Point2, Vector3};
 
 use crate::error::{check_finite, Error, Result};
 use crate::tracker::{StopCheck, NEVER_STOP};
+
+mod peel;
+use peel::peel_hull_slivers;
 
 /// One particle position in metres.
 pub type Vec3 = Vector3<f64>;
@@ -283,40 +286,6 @@ fn second_order_edges(n: usize, edges_a: &[[usize; 2]], stop: StopCheck<'_>) -> 
         }
     }
     Ok(b_set.into_iter().collect())
-}
-
-/// Boundary edges longer than this many median edge lengths are peeled off.
-const SLIVER_EDGE_RATIO: f64 = 2.5;
-
-/// Removes the long thin triangles a Delaunay triangulation puts along a
-/// concave or sparse border (they join particles that are far apart along
-/// the object and would act as stiff chords): boundary triangles with a
-/// boundary edge longer than [`SLIVER_EDGE_RATIO`] median edges are peeled,
-/// repeatedly, unless that would leave a particle without a triangle.
-fn peel_hull_slivers(rest: &[Vec3], mut triangles: Vec<[usize; 3]>, stop: StopCheck<'_>) -> Result<Vec<[usize; 3]>> {
-    let length = |[i, j]: [usize; 2]| (rest[i] - rest[j]).norm();
-    let mut lengths: Vec<f64> = unique_edges(&triangles, stop)?.into_iter().map(length).collect();
-    lengths.sort_by(f64::total_cmp);
-    let limit = SLIVER_EDGE_RATIO * lengths[lengths.len() / 2];
-    loop {
-        let mut uses: HashMap<[usize; 2], usize> = HashMap::new();
-        let mut per_vertex = vec![0usize; rest.len()];
-        for (k, t) in triangles.iter().enumerate() {
-            poll(stop, k)?; // each pass is a sweep over the triangles
-            for e in triangle_edges(t) {
-                *uses.entry(e).or_default() += 1;
-            }
-            for &v in t {
-                per_vertex[v] += 1;
-            }
-        }
-        let is_sliver = |t: &[usize; 3]| {
-            triangle_edges(t).into_iter().any(|e| uses[&e] == 1 && length(e) > limit)
-                && t.iter().all(|&v| per_vertex[v] > 1)
-        };
-        let Some(k) = triangles.iter().position(is_sliver) else { return Ok(triangles) };
-        triangles.swap_remove(k);
-    }
 }
 
 fn triangle_edges(t: &[usize; 3]) -> [[usize; 2]; 3] {
