@@ -31,7 +31,7 @@ pub const ALPHA: f64 = 0.5;
 pub const PARALLEL_THRESHOLD: usize = 1024;
 
 /// All distance constraints of a template, coloured.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Constraints {
     /// The particles of each constraint as kernel offsets ([`packed::offset`]).
     offsets: Vec<[u32; 2]>,

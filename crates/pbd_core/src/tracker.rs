@@ -247,12 +247,30 @@ impl Tracker {
     /// [`Error::Interrupted`] when it says yes (the colouring of a
     /// million-particle template takes seconds).
     pub fn new_with_stop(template: &Template, params: TrackerParams, stop: StopCheck<'_>) -> Result<Self> {
+        Self::with_init_bending_with_stop(template, params, DEFAULT_INIT_BENDING, stop)
+    }
+
+    /// [`Self::new_with_stop`] then [`Self::set_init_bending_with_stop`],
+    /// without colouring the default β's constraints only to replace them,
+    /// and with one colouring in all when `init_bending` is the template's β.
+    pub fn with_init_bending_with_stop(
+        template: &Template,
+        params: TrackerParams,
+        init_bending: f64,
+        stop: StopCheck<'_>,
+    ) -> Result<Self> {
         params.validate()?;
         let n = template.len();
-        let init = template.with_bending(DEFAULT_INIT_BENDING)?;
+        let init = template.with_bending(init_bending)?;
+        let constraints = Constraints::from_template_with_stop(template, stop)?;
+        let init_constraints = if init_bending.to_bits() == template.bending().to_bits() {
+            constraints.clone()
+        } else {
+            Constraints::from_template_with_stop(&init, stop)?
+        };
         Ok(Self {
-            constraints: Constraints::from_template_with_stop(template, stop)?,
-            init_constraints: Constraints::from_template_with_stop(&init, stop)?,
+            constraints,
+            init_constraints,
             rest: template.rest().to_vec(),
             params,
             work: Workspace {
@@ -608,7 +626,7 @@ fn advance(x: &mut [Packed], v: &mut [Packed], p: &mut [Packed], keep: f64) -> f
 mod tests {
     use std::sync::atomic::{AtomicUsize, Ordering};
 
-    use super::{KnownPoints, Observations, Tracker, TrackerParams};
+    use super::{KnownPoints, Observations, Tracker, TrackerParams, NEVER_STOP};
     use crate::pace::{Pacer, Policy};
     use crate::{Error, Template, Vec3};
 
@@ -625,6 +643,33 @@ mod tests {
         let mut tracker = Tracker::new(&t, params).unwrap();
         tracker.reset(&t.rest().iter().map(|p| bent(p, 0.0)).collect::<Vec<_>>()).unwrap();
         (tracker, truth, obs, known)
+    }
+
+    #[test]
+    fn building_with_the_init_bending_equals_setting_it_after() {
+        for beta in [1.0, 0.4, 0.7] {
+            let t = Template::grid(9, 7, 0.3, 0.2, beta).unwrap();
+            for init in [super::DEFAULT_INIT_BENDING, beta, 0.25, 1.0] {
+                let mut expected = Tracker::new(&t, TrackerParams::default()).unwrap();
+                expected.set_init_bending(&t, init).unwrap();
+                let built =
+                    Tracker::with_init_bending_with_stop(&t, TrackerParams::default(), init, NEVER_STOP).unwrap();
+                assert_eq!(built.constraints, expected.constraints, "β {beta}, init β {init}");
+                assert_eq!(built.init_constraints, expected.init_constraints, "β {beta}, init β {init}");
+                assert_eq!(
+                    built.init_constraints == built.constraints,
+                    init.to_bits() == beta.to_bits(),
+                    "β {beta}, init β {init}"
+                );
+            }
+        }
+        let bad = Tracker::with_init_bending_with_stop(
+            &Template::grid(3, 3, 0.1, 0.1, 1.0).unwrap(),
+            TrackerParams::default(),
+            0.0,
+            NEVER_STOP,
+        );
+        assert!(matches!(bad, Err(Error::OutOfRange { name: "bending (beta)", .. })), "{bad:?}");
     }
 
     /// Two calls (the second from the first's shape) on `threads` threads

@@ -58,8 +58,7 @@ impl TrackerCore {
         let (fx, fy, skew) = pixel_scale;
         let template = &template.inner;
         let (inner, refiner) = run_stoppable(py, |stop| {
-            let mut inner = Tracker::new_with_stop(template, params, stop)?;
-            inner.set_init_bending_with_stop(template, init_bending, stop)?;
+            let inner = Tracker::with_init_bending_with_stop(template, params, init_bending, stop)?;
             let refiner = Refiner::new(template, PixelScale::new(fx, fy, skew)?, refine)?;
             Ok((inner, refiner))
         })?;
