@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Side-by-side A/B of two builds of the team_pace example (see benches/README.md):
-#   benches/ab_team_pace.sh BASE_BINARY NEW_BINARY [busy]
-# alternates the two binaries for 3 rounds of 10 calls each; with "busy", a Python
+#   [CALLS=10] benches/ab_team_pace.sh BASE_BINARY NEW_BINARY [busy]
+# alternates the two binaries for 3 rounds of CALLS calls each (default 10); with "busy", a Python
 # busy loop pinned to CPU 0 runs meanwhile (killed by its pid on exit).
 set -euo pipefail
 base=$1 new=$2
