@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import make_pose, rotation_angle
 from shapeservo import synthetic as syn
 from shapeservo.calibration import Board, load_camera, render_board_view
 from shapeservo.camera import Camera
@@ -74,10 +75,7 @@ def _args(command: str) -> argparse.Namespace:
 
 
 def _pose(rvec: object, t: object) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64))[0]
-    out[:3, 3] = t
-    return out
+    return make_pose(cv2.Rodrigues(np.asarray(rvec, np.float64))[0], np.asarray(t, np.float64))
 
 
 def calibration_views(command: str, cwd: Path) -> None:
@@ -144,7 +142,7 @@ def _json(path: Path) -> dict:
 
 
 def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1, 1))))
+    return float(np.degrees(rotation_angle(a[:3, :3].T @ b[:3, :3])))
 
 
 def check_outputs(command: str, cwd: Path) -> None:
