@@ -114,6 +114,7 @@ class SftReport(Report):
     """Every frame of :func:`eval_sft` (:class:`SftFrame`), with and without refinement."""
 
     refine: bool = False
+    pixel_origin: int = 0
 
     def _sft(self) -> list[SftFrame]:
         return [f for f in self.frames if isinstance(f, SftFrame)]
@@ -123,7 +124,8 @@ class SftReport(Report):
         return float(np.mean([f.pbd_rmse_mm for f in self._sft()]))
 
     def to_dict(self) -> dict[str, object]:
-        return {**super().to_dict(), "refine": self.refine, "mean_pbd_rmse_mm": self.mean_pbd_rmse_mm}
+        extra = {"refine": self.refine, "pixel_origin": self.pixel_origin, "mean_pbd_rmse_mm": self.mean_pbd_rmse_mm}
+        return {**super().to_dict(), **extra}
 
     def table(self, *, summary: bool = True) -> str:
         head = f"{'frame':>5}  {'PBD mm':>8}  {'refined mm':>10}  {'refined':>7}  {'iterations':>10}  {'ms':>8}"
@@ -142,14 +144,24 @@ class SftReport(Report):
         return "\n".join(lines)
 
 
-def eval_sft(path: str | PathLike[str], *, bending: float = DEFAULT_INIT_BENDING, refine: bool = False) -> SftReport:
+def eval_sft(
+    path: str | PathLike[str], *, bending: float = DEFAULT_INIT_BENDING, refine: bool = False, pixel_origin: int = 0
+) -> SftReport:
     """Infers every non-template frame of a dataset from scratch and compares with its ground truth.
 
     The template is the ground truth of ``template_frame`` (Delaunay mesh);
     ``bending`` is the β of the from-scratch inference. With ``refine`` each
     frame is inferred with and without the maximum-likelihood refinement (the
-    time is that of the inference with it).
+    time is that of the inference with it). ``pixel_origin`` is the coordinate
+    of the first pixel's centre in ``q_px`` under the convention of ``K``: 0
+    (the convention of ``K``), or 1 for pixels counted from 1 as in MATLAB
+    against a 0-based ``K`` (the Kinect paper subset, converted from a .mat
+    file: its ground truth reprojects 1.0 px below and left of ``q_px`` in
+    every frame, 1.4 px RMS, and 0.15-0.36 px RMS once that is removed;
+    ``python benches/kinect_diagnosis.py``).
     """
+    if pixel_origin not in (0, 1):
+        raise InputError(f"pixel_origin must be 0 or 1, got {pixel_origin!r}")
     data = load_sft_dataset(path)
     scale = _SCALE_TO_M[data["units"]]
     gt = np.transpose(data["P_gt"], (0, 2, 1)) * scale
@@ -161,7 +173,7 @@ def eval_sft(path: str | PathLike[str], *, bending: float = DEFAULT_INIT_BENDING
         if k == t0:
             continue
         ids = np.flatnonzero(data["vis"][k])
-        pixels = data["q_px"][k].T[ids]
+        pixels = data["q_px"][k].T[ids] - pixel_origin
         start = time.perf_counter()
         result = tracker.initialize_result(pixels, ids, refine=refine)
         ms = (time.perf_counter() - start) * 1e3
@@ -178,7 +190,7 @@ def eval_sft(path: str | PathLike[str], *, bending: float = DEFAULT_INIT_BENDING
                 refine_reason=None if ref is None else ref.reason,
             )
         )
-    return SftReport(frames, refine=refine)
+    return SftReport(frames, refine=refine, pixel_origin=pixel_origin)
 
 
 def eval_tracking(

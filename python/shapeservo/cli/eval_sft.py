@@ -25,6 +25,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"bending strength (beta) of the from-scratch inference (default {DEFAULT_INIT_BENDING})",
     )
     p.add_argument(
+        "--pixel-origin",
+        type=int,
+        choices=(0, 1),
+        default=0,
+        help="coordinate of the first pixel's centre in q_px under K's convention: 0 (default), "
+        "or 1 for MATLAB-style pixels against a 0-based K (the Kinect paper subset)",
+    )
+    p.add_argument(
         "--refine",
         action=argparse.BooleanOptionalAction,
         default=False,
@@ -39,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     figure = Path(args.figure) if args.figure else (out.with_suffix(".png") if out is not None else None)
     if figure is not None:
         check_output(figure, overwrite=args.overwrite, kind="file")
-    report = eval_sft(args.data, bending=args.beta, refine=args.refine)
+    report = eval_sft(args.data, bending=args.beta, refine=args.refine, pixel_origin=args.pixel_origin)
     print(report.table())
     if out is not None:
         write_json_out(out, report.to_dict(), overwrite=args.overwrite)
