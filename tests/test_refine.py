@@ -1,16 +1,16 @@
 """The maximum-likelihood refinement after from-scratch Particle-SfT (pbd_core::refine).
 
-The parameters were chosen on seeds 0-9 of these scenes and on the Kinect
-sequence; the noisy tests below draw seeds 100-109, which were not used.
-The synthetic truth is an exact isometric roll of the sheet (not the model's
-own equations), but it is still a clean cylinder: held-out real sequences
-decide how well the method generalises.
+The parameters (the curvature-variation prior's b = 0.07 among them) were
+chosen on seeds 0-9 of these scenes and on the Kinect sequence; the noisy tests
+below draw seeds 100-109, which were not used. The synthetic truth is an exact
+isometric roll of the sheet (not the model's own equations), but it is still
+a clean cylinder, on which the prior vanishes: held-out real sequences decide
+how well the method generalises.
 
 Issue 12's bars that the refinement does NOT meet are asserted at what it
 achieves (a regression guard), with the bar in a comment: 1 px worst seed
-2.6 / 3.0 mm (bar 2.0; Particle-SfT alone 2.1 / 2.7; the Cramer-Rao bound of an
-unbiased fit puts the median worst of 10 draws at 2.0 / 2.3 mm, see
-benches/refine_crb.py), Kinect 3.69 mm (bar 3.0; Particle-SfT alone: 3.48).
+1.77 / 2.19 mm (bar 2.0; Particle-SfT alone 2.10 / 2.73; without the prior
+2.64 / 3.01), Kinect 3.69 mm (bar 3.0; Particle-SfT alone: 3.48).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def _scratch_error(sheet, camera, truth, **kw) -> float:
 
 @pytest.mark.parametrize("curvature", [5.0, -5.0])
 def test_noise_free_cylinder_within_0_1mm_and_10x_better_than_pbd(sheet, camera, curvature: float) -> None:
-    # measured 0.003 / 0.004 mm (Particle-SfT 0.52 / 0.63); holding the flat rest lengths
+    # measured 0.003 / 0.004 mm with and without the prior (Particle-SfT 0.52 / 0.63); holding the flat rest lengths
     # instead of the bent chords (0.04 mm shorter per edge here) left 0.17 / 0.21 mm
     truth = syn.cylinder_bend(sheet.rest, curvature)
     refined = _scratch_error(sheet, camera, truth, sigma_px=0.0, seed=0)
@@ -50,18 +50,31 @@ def test_noise_free_cylinder_within_0_1mm_and_10x_better_than_pbd(sheet, camera,
 
 
 @pytest.mark.parametrize("curvature", [5.0, -5.0])
-def test_1px_noise_worst_of_10_seeds_within_3_3mm(sheet, camera, curvature: float) -> None:
-    # issue 12's bar is 2.0 mm, not met: measured 2.64 / 3.01 mm (Particle-SfT alone 2.10 / 2.73);
-    # the means, 1.67 / 2.30 mm, are within 12-25 % of the Cramer-Rao bound of an unbiased fit (1.48 / 1.84 mm)
+def test_1px_noise_worst_of_10_seeds_within_2_4mm(sheet, camera, curvature: float) -> None:
+    # issue 12's bar is 2.0 mm, not met on -5: measured 1.77 / 2.19 mm (Particle-SfT alone 2.10 / 2.73);
+    # the means, 1.27 / 1.64 mm, are below the Cramer-Rao bound of an unbiased fit (1.48 / 1.84 mm)
     truth = syn.cylinder_bend(sheet.rest, curvature)
     errors = [_scratch_error(sheet, camera, truth, sigma_px=1.0, seed=s) for s in SEEDS]
-    assert max(errors) <= 3.3 * MM, [round(e / MM, 3) for e in errors]
-    assert np.mean(errors) <= 2.5 * MM, [round(e / MM, 3) for e in errors]
+    assert max(errors) <= 2.4 * MM, [round(e / MM, 3) for e in errors]
+    assert np.mean(errors) <= 1.8 * MM, [round(e / MM, 3) for e in errors]
+
+
+@pytest.mark.parametrize("curvature", [5.0, -5.0])
+def test_the_curvature_variation_prior_lowers_the_1px_error_by_a_fifth(sheet, camera, curvature: float) -> None:
+    # measured 1.27 / 1.64 mm with the prior (b = 0.07), 1.67 / 2.30 without (b = 0)
+    truth = syn.cylinder_bend(sheet.rest, curvature)
+    ids = np.arange(sheet.n)
+    means = []
+    for params in (RefineParams(), RefineParams(bending=0.0)):
+        tracker = ShapeTracker(sheet, camera, refine=params)
+        px = [_pixels(camera, truth, sigma_px=1.0, seed=s) for s in SEEDS]
+        means.append(np.mean([syn.rmse(tracker.initialize(p, ids, refine=True), truth) for p in px]))
+    assert means[0] <= 0.8 * means[1], [round(m / MM, 3) for m in means]
 
 
 @pytest.mark.parametrize("curvature", [12.0, -12.0])
 def test_tight_bend_within_0_2mm_and_not_mirrored(sheet, camera, curvature: float) -> None:
-    # issue 12's bar is 1.0 mm; measured 0.06 mm (Particle-SfT alone 1.68)
+    # issue 12's bar is 1.0 mm; measured 0.06 mm with and without the prior (Particle-SfT alone 1.68)
     truth = syn.cylinder_bend(sheet.rest, curvature)
     tracker = ShapeTracker(sheet, camera)
     shape = tracker.initialize(camera.project(truth), np.arange(sheet.n), refine=True)
@@ -89,7 +102,8 @@ def test_wrong_matches_are_screened_out_of_the_start(sheet, camera) -> None:
 
 
 def test_kinect_mean_rmse_with_refinement_within_3_8mm() -> None:
-    # issue 12's bar is 3.0 mm, not met: 3.69 mm with refinement, 3.48 mm without
+    # issue 12's bar is 3.0 mm, not met: 3.69 mm with refinement, 3.48 mm without (with
+    # pixel_origin=1, the convention of the file's MATLAB source: 3.38 and 3.13 mm)
     report = evaluation.eval_sft(kinect_path_or_skip(), refine=True)
     per_frame = ", ".join(f"{f.pbd_rmse_mm:.2f}->{f.rmse_mm:.2f}" for f in report.frames)
     assert report.mean_rmse_mm <= 3.8, per_frame

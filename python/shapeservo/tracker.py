@@ -33,9 +33,12 @@ class RefineParams:
         max_iters: most Levenberg-Marquardt steps.
         stiffness: k, the weight of an edge's length error against a reprojection
             error at the mean depth (the penalty weight is k f / z, pixels per metre).
-        bending: b, the weight of an optional bending energy (cotangent Laplacian of
-            the rest mesh, weight b f / z): a prior toward flat; 0 (the default) turns it
-            off, leaving the maximum-likelihood fit.
+        bending: b, the weight (b f / z) of a prior on the variation of curvature: the
+            difference of the mean-curvature normals (cotangent Laplacian over Voronoi area)
+            at the two ends of each mesh edge, along the surface normal. It vanishes on planes
+            and cylinders, so unlike a bending energy it does not pull a bent sheet toward
+            flat; 0 turns it off, leaving the maximum-likelihood fit (default 0.07, chosen
+            on synthetic seeds 0-9 and the Kinect sequence).
         loss: robust loss of the reprojection errors: "cauchy", "huber" or "squared".
         scale_px: the robust loss's scale c in pixels (unused by "squared").
         tolerance: relative decrease of the objective below which the fit has converged.

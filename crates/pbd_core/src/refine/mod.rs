@@ -7,17 +7,30 @@
 //! particle that is not known,
 //!
 //! ```text
-//! E(x) = ½ Σ_{i visible} ρ(|r_i(x)|²) + ½ Σ_{ij ∈ A} κ² (|x_i - x_j| - c_ij)² + ½ Σ_{i interior} μ² |(L x)_i|²
+//! E(x) = ½ Σ_{i visible} ρ(|r_i(x)|²) + ½ Σ_{ij ∈ A} κ² (|x_i - x_j| - c_ij)² + ½ Σ_{ij ∈ A'} μ² (n_ijᵀ Ā (K_i - K_j))²
 //! r_i(x) = W (π(x_i) - m_i),   π(x) = (x/z, y/z),   W = [[f_x, s], [0, f_y]]
 //! ```
 //!
-//! The last term is a small bending energy (μ = b f̄ / z̄, b = [`RefineParams::bending`]):
-//! L is the cotangent Laplacian of the rest mesh at interior particles, whose
-//! weights an isometry keeps, so |(L x)_i|² ≈ (2 H_i A_i)², mean curvature
-//! squared (Bergou et al. 2006). Unlike the B-constraints it does not hold
-//! flat distances, but it is still a prior that pulls toward flat, so it is
-//! off by default (b = 0: the pure maximum-likelihood fit). The template is
-//! taken as flat for this term.
+//! The last term is a prior on the **variation of curvature** (μ = b f̄ / z̄,
+//! b = [`RefineParams::bending`]; A' the mesh edges whose ends are both
+//! interior). K_i = (L x)_i / A_i is the cotangent Laplacian of the flattened
+//! rest mesh over the Voronoi area A_i = ¼ Σ_j w_ij l_ij², which is the
+//! mean-curvature normal 2 H_i n_i to first order on any triangulation (and
+//! vanishes on a plane); Ā is the mean A_i, n_ij the unit normal at the edge
+//! (the area-weighted triangle normals of its two ends), taken at the last
+//! accepted shape and held within a step like c_ij. Why this prior for paper:
+//! a sheet is developable and resists bending, so a hand-held one takes smooth
+//! shapes whose curvature changes slowly. The term vanishes on any plane and,
+//! to second order in the turn of the normal along an edge, on any cylinder
+//! (constant H: K_i - K_j is then the turn of the normal, tangential), and is
+//! small on cones (H ∝ 1/distance to the apex). Unlike a bending energy |L x|²
+//! (which Particle-SfT's B-constraints resemble) it does not pull a bent sheet
+//! toward flat: with b = 0.07 the noise-free A4 fit at 1/r = ±5 /m stays at
+//! 0.003 / 0.004 mm and the tight bend (±12 /m) at 0.06 mm, while the worst of
+//! 10 noise draws at 1 px drops below the Cramér-Rao bound of an unbiased fit
+//! (below). It still biases shapes whose curvature changes fast: on the
+//! Kinect paper sequence, whose template is noisy, b ≥ 0.1 makes the fit
+//! worse (b = 0.1: 3.79 mm, b = 0.3: 3.91 against 3.69 at b = 0).
 //!
 //! r_i is the reprojection error in pixels (m_i the undistorted normalised
 //! image point of the match, W the upper 2 x 2 of K), so with ρ(s) = s the
@@ -47,7 +60,7 @@
 //! normal equations: with weights w_i = ρ'(|r_i|²) at the current x,
 //!
 //! ```text
-//! (H + λ D) δ = -g,   H = Σ w_i J_iᵀJ_i + Σ κ² H_ij,   g = Σ w_i J_iᵀ r_i + Σ κ² J_ijᵀ e_ij,
+//! (H + λ D) δ = -g,   H = Σ w_i J_iᵀJ_i + Σ κ² H_ij + μ² SᵀS ⊗ I₃,   g = Σ w_i J_iᵀ r_i + Σ κ² J_ijᵀ e_ij + μ² Σ (n nᵀ S x) ⊗ S,
 //! H_ij = u uᵀ + (e_ij / |d|) (I - u uᵀ)  (± on the blocks of i and j),  d = x_i - x_j, u = d/|d|, e_ij = |d| - c_ij,
 //! ```
 //!
@@ -56,7 +69,10 @@
 //! faces the camera a depth change alters the edge lengths only to second
 //! order, so along the lines of sight the term e_ij/|d| (I - u uᵀ) is most of
 //! the curvature, and without it LM crawled (and stopped short: 0.6 mm off on
-//! the A4 test sheet). It makes H indefinite where edges are compressed; a
+//! the A4 test sheet). The prior enters H through μ² SᵀS ⊗ I₃ (S the
+//! stencils Ā (K_i - K_j)), the Hessian of the unprojected term, which bounds
+//! the projected one's (n nᵀ ≼ I): its gradient is exact, its model
+//! conservative, and H keeps one constant pattern. H is indefinite where edges are compressed; a
 //! factorisation that fails is then a rejected step (λ grows). The c_ij are
 //! updated after each accepted step and held within it. H is sparse (a 3 x 3
 //! block per particle and per mesh edge); it is factorised by the `faer`
@@ -81,15 +97,16 @@
 //! cylinder 1/r = ±5 /m at 0.5 m (f = 600 px) and σ = 1 px that is an RMSE of
 //! 1.5 / 1.8 mm, mostly depth along the lines of sight and 30-40 % rigid
 //! motion (benches/refine_crb.py); the worst of 10 noise draws then has a
-//! median of 2.0 / 2.3 mm. A smaller error under noise needs a prior (such as
-//! b > 0 or Particle-SfT's bending constraints), which biases bent shapes.
-//! The fit is 12-25 % above the bound because the penalty is soft (k = 30):
-//! edge stretch absorbs noise, so on seeds 0-9 the fit from Particle-SfT ends
-//! at a lower E (40-57) than the one from the truth, and below the ½(160 - 35)
-//! ≈ 62 expected of the constrained fit, yet farther from the truth. Stiffer k
-//! makes LM run out of steps; an augmented-Lagrangian (multiplier) loop over
-//! this penalty would reach the hard isometry, but a template with noisy edge
-//! lengths (the Kinect one) then fits worse (k = 300: 3.77 mm against 3.69).
+//! median of 2.0 / 2.3 mm. A smaller error under noise needs a prior, such as
+//! the curvature-variation term above: with b = 0.07 the worst of seeds 0-9 is
+//! 1.88 / 1.81 mm (b = 0: 2.43 / 2.95). Without it (b = 0) the fit is 12-25 %
+//! above the bound because the penalty is soft (k = 30): edge stretch absorbs
+//! noise. Stiffer k makes LM run out of steps, and on the Kinect sequence a
+//! near-hard isometry does not help: started at the ground truth itself, with
+//! the exact projections of the ground truth as matches, the fit at k = 1000
+//! ends 3.3 mm from it (`python benches/kinect_diagnosis.py`), because the
+//! ground truth is 1.3 % RMS (0.4 mm per edge) from an isometry of the
+//! template (frame 0, measured by the same sensor).
 
 use nalgebra::Vector2;
 
@@ -125,6 +142,7 @@ pub struct Refiner {
     params: RefineParams,
     screen: Screen,
     stencils: Vec<Stencil>,
+    triangles: Vec<[usize; 3]>,
     chords: Chords,
     /// The sparse structure of the last call, reused while the known ids repeat.
     cache: Option<(Vec<usize>, Normal)>,
@@ -139,9 +157,10 @@ impl Refiner {
         let rest_lengths = edges.iter().map(|&[i, j]| (rest[i] - rest[j]).norm()).collect();
         let flat = project_on_best_fit_plane(rest);
         let chords = Chords::new(&flat, rest, &edges);
+        let stencils = if params.bending > 0.0 { Stencil::variation(template) } else { Vec::new() };
         let screen = Screen::new(rest.len(), &edges, flat);
-        let stencils = if params.bending > 0.0 { Stencil::cotangent(template) } else { Vec::new() };
-        Ok(Self { edges, rest_lengths, n: rest.len(), scale, params, screen, stencils, chords, cache: None })
+        let triangles = template.triangles().to_vec();
+        Ok(Self { edges, rest_lengths, n: rest.len(), scale, params, screen, stencils, triangles, chords, cache: None })
     }
 
     /// The parameters.

@@ -57,7 +57,7 @@ impl Normal {
             }
         }
         // For every column block, the lower-numbered free blocks it is coupled with
-        // (by a mesh edge or by sharing a bending stencil), sorted and unique.
+        // (by a mesh edge or by sharing a curvature-variation stencil), sorted and unique.
         let mut above: Vec<Vec<usize>> = vec![Vec::new(); free];
         let stencil_pairs = stencils.iter().flat_map(|s| {
             s.members().flat_map(move |(a, _)| s.members().map(move |(b, _)| [a, b])).filter(|[a, b]| a < b)
@@ -133,7 +133,7 @@ impl Normal {
         Ok(normal)
     }
 
-    /// LᵀL of the bending stencils over the free particles (a multiple of I₃ per block).
+    /// SᵀS of the curvature-variation stencils over the free particles (a multiple of I₃ per block).
     pub(super) fn fill_bending(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
         for s in stencils {
             for (a, ca) in s.members() {

@@ -39,7 +39,7 @@ pub struct RefineParams {
     pub max_iters: usize,
     /// k: weight of an edge's length error against a reprojection error at the mean depth.
     pub stiffness: f64,
-    /// b: weight of the bending energy (see the module docs); 0 turns it off.
+    /// b: weight of the curvature-variation prior (see the module docs); 0 turns it off.
     pub bending: f64,
     /// ρ of the reprojection errors.
     pub loss: RobustLoss,
@@ -51,7 +51,7 @@ impl Default for RefineParams {
     /// Chosen on synthetic cylinder bends (0-1 px noise, 5 % wrong matches)
     /// and the Kinect paper sequence; see benches/README.md.
     fn default() -> Self {
-        Self { max_iters: 200, stiffness: 30.0, bending: 0.0, loss: RobustLoss::Cauchy(3.0), tolerance: 1e-10 }
+        Self { max_iters: 200, stiffness: 30.0, bending: 0.07, loss: RobustLoss::Cauchy(3.0), tolerance: 1e-10 }
     }
 }
 

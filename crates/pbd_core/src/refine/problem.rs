@@ -25,6 +25,11 @@ pub(super) struct Problem<'a> {
     /// μ, the bending weight, pixels per metre.
     pub(super) mu: f64,
     pub(super) stencils: &'a [Stencil],
+    pub(super) triangles: &'a [[usize; 3]],
+    /// Per stencil, the unit normal its residual is projected on (at the last accepted shape).
+    pub(super) directions: Vec<Vec3>,
+    /// Scratch: per particle, the area-weighted normal of its triangles.
+    pub(super) particle_normals: Vec<Vec3>,
     pub(super) loss: RobustLoss,
     pub(super) cost_before: f64,
     pub(super) iterations: usize,
@@ -53,6 +58,9 @@ impl<'a> Problem<'a> {
             kappa: refiner.params.stiffness * focal / mean_depth.max(f64::MIN_POSITIVE),
             mu: refiner.params.bending * focal / mean_depth.max(f64::MIN_POSITIVE),
             stencils: &refiner.stencils,
+            triangles: &refiner.triangles,
+            directions: vec![Vec3::zeros(); refiner.stencils.len()],
+            particle_normals: vec![Vec3::zeros(); shape.len()],
             loss: refiner.params.loss,
             cost_before: f64::INFINITY,
             iterations: 0,
@@ -66,6 +74,27 @@ impl<'a> Problem<'a> {
     /// Sets the target edge lengths to the chords at `shape`.
     pub(super) fn update_lengths(&mut self, shape: &[Vec3]) {
         self.chords.update(shape, self.edges, self.rest_lengths, &mut self.forms, &mut self.lengths);
+        if self.stencils.is_empty() {
+            return;
+        }
+        self.particle_normals.fill(Vec3::zeros());
+        for t in self.triangles {
+            let n = (shape[t[1]] - shape[t[0]]).cross(&(shape[t[2]] - shape[t[0]]));
+            for &k in t {
+                self.particle_normals[k] += n;
+            }
+        }
+        for (d, s) in self.directions.iter_mut().zip(self.stencils) {
+            let [i, j] = s.ends;
+            let (ni, nj) = (self.particle_normals[i], self.particle_normals[j]);
+            *d = (ni + nj).try_normalize(0.0).unwrap_or_else(Vec3::zeros);
+        }
+    }
+
+    /// The residual of stencil `k` at `shape`: S x projected on its direction (see `refine`'s docs).
+    pub(super) fn stencil_residual(&self, k: usize, shape: &[Vec3]) -> Vec3 {
+        let n = self.directions[k];
+        n * n.dot(&self.stencils[k].apply(shape))
     }
 
     /// r_i in pixels, or None when the particle is not in front of the camera.
@@ -84,7 +113,7 @@ impl<'a> Problem<'a> {
         }
         let stretch: f64 =
             self.edges.iter().zip(&self.lengths).map(|(&[i, j], l)| ((shape[i] - shape[j]).norm() - l).powi(2)).sum();
-        let bend: f64 = self.stencils.iter().map(|s| s.apply(shape).norm_squared()).sum();
+        let bend: f64 = (0..self.stencils.len()).map(|k| self.stencil_residual(k, shape).norm_squared()).sum();
         0.5 * image + 0.5 * self.kappa * self.kappa * stretch + 0.5 * self.mu * self.mu * bend
     }
 

@@ -96,8 +96,8 @@ impl Solver<'_> {
             *h = mu2 * b;
         }
         normal.gradient.fill(0.0);
-        for s in problem.stencils {
-            let r = s.apply(x) * mu2;
+        for (k, s) in problem.stencils.iter().enumerate() {
+            let r = problem.stencil_residual(k, x) * mu2;
             for (a, c) in s.members() {
                 if normal.block[a] != usize::MAX {
                     normal.add_gradient(normal.block[a], &(r * c));
