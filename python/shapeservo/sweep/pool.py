@@ -118,9 +118,12 @@ class InProcess:
 class ProcessPool:
     """``workers`` processes (a ``ProcessPoolExecutor``): forked when :func:`fork_is_safe`, else spawned.
 
-    At most ``workers`` runs are in flight, so a run whose worker dies (``BrokenProcessPool``) is
-    one of them: every run that was in flight is re-run alone in a fresh pool, and the one that
-    breaks the pool while alone is recorded as ``crash``; the others complete normally.
+    At most two runs per worker are in flight: the one it computes and its next, already sent, so
+    that a worker goes on the moment it finishes a run instead of waiting for the driver to write
+    the record and send another (about 10 ms a run, a tenth of an a4-sheet run). A run whose
+    worker dies (``BrokenProcessPool``) is one of them: every run that was in flight is re-run
+    alone in a fresh pool, and the one that breaks the pool while alone is recorded as ``crash``;
+    the others complete normally.
     """
 
     def __init__(
@@ -171,7 +174,7 @@ class ProcessPool:
                 alone = True
             elif not suspects:
                 alone = False
-                while todo and len(inflight) < self.workers:
+                while todo and len(inflight) < 2 * self.workers:
                     spec = todo.popleft()
                     inflight[pool.submit(execute, spec, self.timeout_s, self.run_fn)] = spec
             done, _ = wait(inflight, return_when=FIRST_COMPLETED)
