@@ -161,3 +161,21 @@ def test_eval_sft_bad_beta_fails_cleanly(synthetic_npz) -> None:
     out = run_cli("eval-sft", str(path), "--beta", "1.5")
     assert out.returncode != 0
     assert "bending" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_program_skips_the_teardown_but_not_the_exit_handlers(tmp_path) -> None:
+    """``console`` ends with ``os._exit``: the exit code, the atexit handlers and the flushed output stay."""
+    script = (
+        "import atexit, sys\n"
+        "from shapeservo.cli import console\n"
+        "atexit.register(print, 'atexit handler ran')\n"
+        "print('buffered', end='')\n"
+        f"sys.argv = ['shapeservo', 'sweep', 'a4-sheet', '--seeds', '5-2', '--out', {str(tmp_path / 's')!r}]\n"
+        "console()\n"
+        "print('not reached')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert done.stdout == "bufferedatexit handler ran\n"
+    assert "shapeservo: error: --seeds '5-2'" in done.stderr
+    assert not (tmp_path / "s").exists()

@@ -1,7 +1,5 @@
 """``python -m shapeservo``."""
 
-import sys
+from shapeservo.cli import console
 
-from shapeservo.cli import main
-
-sys.exit(main())
+console()

@@ -3,20 +3,26 @@
 Exit codes: 0 success; 1 a run that failed (did not converge, lost tracking, a
 run-time error); 2 bad input (a one-line ``shapeservo: error: ...`` on stderr,
 never a traceback); 130 interrupted by Ctrl-C.
+
+The ``shapeservo`` program is :func:`console`: :func:`main`, then an exit that skips the
+interpreter's teardown (:func:`exit_now`). Tests and scripts call :func:`main`, which returns.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
+import threading
 from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
 from shapeservo.errors import InputError, ShapeServoError
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "build_parser", "console", "exit_now", "main"]
 
 #: The subcommands' modules (``shapeservo.cli.<module>``; the command is the name with ``-`` for ``_``),
 #: in the order ``--help`` lists them. A new command is a module added here.
@@ -120,5 +126,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console() -> None:
+    """The ``shapeservo`` program (its console script and ``python -m shapeservo``): :func:`main`, then
+    :func:`exit_now` with its code. An exception out of ``main`` (``--help``'s exit included) exits
+    the usual way.
+
+    Pydantic plugins are off unless ``PYDANTIC_DISABLE_PLUGINS`` says otherwise: looking for them
+    scans the entry points of every installed distribution (20 ms before a scenario can be
+    validated), and the scenario models are this package's own."""
+    os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+    exit_now(main())
+
+
+def exit_now(code: int) -> None:
+    """Ends the process with ``code`` without the interpreter's teardown, as mypy does: freeing every
+    module's objects costs 0.1 s after a sweep (NumPy, pydantic, Pinocchio, matplotlib loaded) and
+    changes nothing outside the process. What a normal exit does that matters still happens: the
+    ``atexit`` handlers run (multiprocessing's, logging's, Ray's shutdown) and the standard streams are
+    flushed (a failed flush exits 120, as Python does). While a thread that is not a daemon still
+    runs, it exits the usual way, which waits for it."""
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed pipe (``| head``) or a closed stream
+        code = 120
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
