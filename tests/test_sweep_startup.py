@@ -135,3 +135,22 @@ def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished,
     (tmp_path / "a-file").write_text("")
     with pytest.raises(RunError, match=r"drawing .*cannot write"):
         Drawer().draw(summary, curves, tmp_path / "a-file" / "sweep.png")
+
+
+def test_the_drawing_process_prebuilds_the_figure_that_a_fresh_draw_gives(finished, tmp_path) -> None:
+    import matplotlib.image
+    from shapeservo.sweep.drawer import Drawer
+    from shapeservo.sweep.plots import Layout, draw
+    from shapeservo.sweep.summary import SweepSummary
+
+    summary = SweepSummary.from_dict(json.loads((finished / "summary.json").read_text()))
+    curves = {row.combination: np.array([[100.0, 10.0, 1.0], [80.0, 20.0, 2.0]]) for row in summary.rows}
+    draw(summary, curves, tmp_path / "fresh.png")
+    Drawer(Layout.of(summary)).draw(summary, curves, tmp_path / "prebuilt.png")
+    other = Layout("another", 3, ("x=1",))  # not this summary's layout: drawn afresh
+    Drawer(other).draw(summary, curves, tmp_path / "redrawn.png")
+    fresh, prebuilt, redrawn = (
+        matplotlib.image.imread(tmp_path / f"{n}.png") for n in ("fresh", "prebuilt", "redrawn")
+    )
+    assert fresh.shape == prebuilt.shape and np.array_equal(fresh, prebuilt)
+    assert np.array_equal(fresh, redrawn)

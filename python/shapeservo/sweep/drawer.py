@@ -2,8 +2,10 @@
 
 Importing matplotlib costs about 0.3 s of CPU, as much as a couple of a4-sheet runs. While
 the driver imports and validates (one core busy, the others idle), a :class:`Drawer` process
-forked from it imports matplotlib on an idle core and then waits; at the end the driver sends
-it the summary and the error curves, and it draws and writes the figure. Where forking is
+forked from it imports matplotlib on an idle core, builds the figure without its data (panels,
+labels, titles: the combinations and the seed count are known before any run) and renders it
+once, and then waits; at the end the driver sends it the summary and the error curves, and it
+adds the data and writes the figure. Where forking is
 not safe (:func:`~shapeservo.sweep.pool.fork_is_safe`) the driver imports matplotlib in a
 background thread while the runs compute elsewhere, and draws itself. ``--workers 1`` (the
 runs in the driver's process, one core) uses neither: it draws at the end.
@@ -25,6 +27,7 @@ from shapeservo.sweep.pool import forking
 
 if TYPE_CHECKING:
     from shapeservo._validate import FloatArray
+    from shapeservo.sweep.plots import Layout
     from shapeservo.sweep.summary import SweepSummary
 
 __all__ = ["Drawer", "prefetch"]
@@ -41,31 +44,40 @@ def prefetch() -> None:
     threading.Thread(target=_import_matplotlib, name="shapeservo-plot-imports", daemon=True).start()
 
 
-def _serve(conn: Connection) -> None:
-    """The drawing process: imports matplotlib, then draws the one figure it is sent (or exits on EOF)."""
+def _serve(conn: Connection, layout: Layout | None) -> None:
+    """The drawing process: imports matplotlib and builds the figure of ``layout``, then draws the one
+    figure it is sent (or exits on EOF)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's; it ends this process
     _import_matplotlib()
+    frame = None
+    with contextlib.suppress(ImportError):  # reported when drawing
+        from shapeservo.sweep.plots import Frame
+
+        frame = Frame(layout, warm=True) if layout is not None else None
     try:
         summary, curves, path = conn.recv()
     except EOFError:  # the driver finished without a figure to draw, or is gone
         return
     try:
-        from shapeservo.sweep.plots import draw
+        from shapeservo.sweep.plots import Layout, draw
 
-        draw(summary, curves, path)
+        if frame is not None and frame.layout == Layout.of(summary):
+            frame.finish(summary, curves, path)
+        else:
+            draw(summary, curves, path)
         conn.send(None)
     except Exception as exc:  # handed to the driver, which raises it
         conn.send(f"{type(exc).__name__}: {exc}")
 
 
 class Drawer:
-    """A forked process that imports matplotlib now and draws sweep.png when asked (:meth:`draw`);
-    create it only where :func:`~shapeservo.sweep.pool.fork_is_safe`."""
+    """A forked process that imports matplotlib now, builds the figure of ``layout`` (if given) and draws
+    sweep.png when asked (:meth:`draw`); create it only where :func:`~shapeservo.sweep.pool.fork_is_safe`."""
 
-    def __init__(self) -> None:
+    def __init__(self, layout: Layout | None = None) -> None:
         context = multiprocessing.get_context("fork")
         self._conn, child = context.Pipe()
-        self._proc = context.Process(target=_serve, args=(child,), name="shapeservo-sweep-drawer", daemon=True)
+        self._proc = context.Process(target=_serve, args=(child, layout), name="shapeservo-sweep-drawer", daemon=True)
         with forking():
             self._proc.start()
         child.close()

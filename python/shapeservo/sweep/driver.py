@@ -34,6 +34,7 @@ from shapeservo.sweep.summary import SweepSummary, summarise
 
 if TYPE_CHECKING:
     from shapeservo.sweep.drawer import Drawer
+    from shapeservo.sweep.plots import Layout
     from shapeservo.sweep.pool import Backend
     from shapeservo.sweep.run import RunFn, RunSpec
 
@@ -54,6 +55,12 @@ class _Grid:
     def __init__(self, source: ScenarioSource, seeds: tuple[int, ...], sets: list[SetSpec]) -> None:
         self.source, self.seeds, self.sets = source, seeds, sets
         self.combinations = combinations(sets)
+
+    def layout(self) -> Layout:
+        """What sweep.png shows before any run is done (the rows of the summary, in its order)."""
+        from shapeservo.sweep.plots import Layout
+
+        return Layout(self.source.source, len(self.seeds), tuple(c.label for c in self.combinations))
 
     def folders(self) -> list[str]:
         return [run_folder(combo, seed) for seed in self.seeds for combo in self.combinations]
@@ -225,7 +232,7 @@ def sweep(
     from shapeservo.sweep.pool import fork_is_safe
 
     elsewhere = not _in_process(workers, ray, backend)  # the runs: in other processes, this one mostly waits
-    drawer = Drawer() if elsewhere and fork_is_safe() else None  # imports matplotlib on an idle core now
+    drawer = Drawer(grid.layout()) if elsewhere and fork_is_safe() else None  # imports matplotlib on an idle core now
     if elsewhere and drawer is None:
         prefetch()
     try:
