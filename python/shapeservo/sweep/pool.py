@@ -142,8 +142,11 @@ class ProcessPool:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         method = "fork" if fork_is_safe() else "spawn"
-        if method == "fork":
-            import shapeservo.servo  # noqa: F401  (imported once here, inherited by every worker)
+        if method == "fork":  # imported once here, inherited by every worker:
+            import numpy.ma  # NumPy imports it on the first median (the runs', the summary's)
+            import numpy.random  # noqa: F401  (imported on first use: each run's generator)
+
+            import shapeservo.servo  # noqa: F401  (the loop)
         context = multiprocessing.get_context(method)
         pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
         with forking():
