@@ -140,8 +140,8 @@ def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished,
 def test_the_drawing_process_prebuilds_the_figure_that_a_fresh_draw_gives(finished, tmp_path) -> None:
     import matplotlib.image
     from shapeservo.sweep.drawer import Drawer
-    from shapeservo.sweep.plots import Layout, draw
-    from shapeservo.sweep.summary import SweepSummary
+    from shapeservo.sweep.plots import draw
+    from shapeservo.sweep.summary import Layout, SweepSummary
 
     summary = SweepSummary.from_dict(json.loads((finished / "summary.json").read_text()))
     curves = {row.combination: np.array([[100.0, 10.0, 1.0], [80.0, 20.0, 2.0]]) for row in summary.rows}

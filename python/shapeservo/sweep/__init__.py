@@ -5,8 +5,9 @@ combination for every seed, writes ``study/runs/<combination>/seed-N/`` (result.
 trajectory.npz, atomically), ``summary.json``, ``summary.csv``, ``summary.md`` and
 ``sweep.png``, and returns the :class:`~shapeservo.sweep.summary.SweepSummary`. Modules:
 ``spec`` (seeds, ``--set``, combinations), ``run`` (one run and its folder), ``pool`` (the
-backend protocol, the in-process runner and the local process pool), ``ray_backend``,
-``summary``, ``plots``, ``resume`` (a finished sweep recognised without work).
+backend protocol, the in-process runner and the local process pool), ``procs`` (the cores,
+whether forking is safe), ``ray_backend``, ``summary``, ``plots``, ``drawer`` (where the
+figure is drawn), ``resume`` (a finished sweep recognised without work).
 
 The names are imported on first use (PEP 562): resuming a finished sweep imports only the
 driver, the spec parser and the summary.

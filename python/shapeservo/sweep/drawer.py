@@ -2,13 +2,13 @@
 
 Importing matplotlib costs about 0.3 s of CPU, as much as a couple of a4-sheet runs. While
 the driver imports and validates (one core busy, the others idle), a :class:`Drawer` process
-forked from it imports matplotlib on an idle core, builds the figure without its data (panels,
-labels, titles: the combinations and the seed count are known before any run) and renders it
-once, and then waits; at the end the driver sends it the summary and the error curves, and it
-adds the data and writes the figure. Where forking is
-not safe (:func:`~shapeservo.sweep.pool.fork_is_safe`) the driver imports matplotlib in a
-background thread while the runs compute elsewhere, and draws itself. ``--workers 1`` (the
-runs in the driver's process, one core) uses neither: it draws at the end.
+forked from it before it imports NumPy (this module imports nothing heavy) imports matplotlib
+on the idle core, builds the figure without its data (panels, labels, titles: the combinations
+and the seed count are known before any run), lays it out once and waits; at the end the
+driver sends it the summary and the error curves, and it adds the data and writes the figure.
+Where forking is not safe (:func:`~shapeservo.sweep.procs.fork_is_safe`) the driver imports
+matplotlib in a background thread while the runs compute elsewhere, and draws itself.
+``--workers 1`` (the runs in the driver's process, one core) uses neither: it draws at the end.
 """
 
 from __future__ import annotations
@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from shapeservo.errors import RunError
-from shapeservo.sweep.pool import forking
+from shapeservo.sweep.procs import forking
 
 if TYPE_CHECKING:
     from shapeservo._validate import FloatArray
-    from shapeservo.sweep.plots import Layout
-    from shapeservo.sweep.summary import SweepSummary
+    from shapeservo.sweep.summary import Layout, SweepSummary
 
 __all__ = ["Drawer", "prefetch"]
 
@@ -59,7 +58,8 @@ def _serve(conn: Connection, layout: Layout | None) -> None:
     except EOFError:  # the driver finished without a figure to draw, or is gone
         return
     try:
-        from shapeservo.sweep.plots import Layout, draw
+        from shapeservo.sweep.plots import draw
+        from shapeservo.sweep.summary import Layout
 
         if frame is not None and frame.layout == Layout.of(summary):
             frame.finish(summary, curves, path)
@@ -72,7 +72,7 @@ def _serve(conn: Connection, layout: Layout | None) -> None:
 
 class Drawer:
     """A forked process that imports matplotlib now, builds the figure of ``layout`` (if given) and draws
-    sweep.png when asked (:meth:`draw`); create it only where :func:`~shapeservo.sweep.pool.fork_is_safe`."""
+    sweep.png when asked (:meth:`draw`); create it only where :func:`~shapeservo.sweep.procs.fork_is_safe`."""
 
     def __init__(self, layout: Layout | None = None) -> None:
         context = multiprocessing.get_context("fork")

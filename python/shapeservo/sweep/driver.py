@@ -30,11 +30,10 @@ from shapeservo.sweep.spec import (
     read_scenario,
     run_folder,
 )
-from shapeservo.sweep.summary import SweepSummary, summarise
+from shapeservo.sweep.summary import Layout, SweepSummary, summarise
 
 if TYPE_CHECKING:
     from shapeservo.sweep.drawer import Drawer
-    from shapeservo.sweep.plots import Layout
     from shapeservo.sweep.pool import Backend
     from shapeservo.sweep.run import RunFn, RunSpec
 
@@ -58,8 +57,6 @@ class _Grid:
 
     def layout(self) -> Layout:
         """What sweep.png shows before any run is done (the rows of the summary, in its order)."""
-        from shapeservo.sweep.plots import Layout
-
         return Layout(self.source.source, len(self.seeds), tuple(c.label for c in self.combinations))
 
     def folders(self) -> list[str]:
@@ -151,9 +148,11 @@ def _finished(out: Path, spec: RunSpec) -> dict[str, Any] | None:
 
 def _in_process(workers: int | None, ray: bool | str, backend: Backend | None) -> bool:
     """Whether the runs execute in this process (``--workers 1``)."""
-    from shapeservo.sweep.pool import InProcess, default_workers
+    from shapeservo.sweep.procs import default_workers
 
     if backend is not None:
+        from shapeservo.sweep.pool import InProcess
+
         return isinstance(backend, InProcess)
     return ray is False and (default_workers() if workers is None else workers) == 1
 
@@ -229,10 +228,11 @@ def sweep(
             print(f"{len(grid.folders())} runs: all already done, the summary is up to date", file=sys.stderr)
         return up_to_date
     from shapeservo.sweep.drawer import Drawer, prefetch
-    from shapeservo.sweep.pool import fork_is_safe
+    from shapeservo.sweep.procs import fork_is_safe
 
     elsewhere = not _in_process(workers, ray, backend)  # the runs: in other processes, this one mostly waits
-    drawer = Drawer(grid.layout()) if elsewhere and fork_is_safe() else None  # imports matplotlib on an idle core now
+    # forked before NumPy is imported here: it imports matplotlib on the idle core while this one validates
+    drawer = Drawer(grid.layout()) if elsewhere and fork_is_safe() else None
     if elsewhere and drawer is None:
         prefetch()
     try:

@@ -11,7 +11,6 @@ drawing and a PNG (:mod:`~shapeservo.sweep.drawer` says where it is drawn).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +18,9 @@ import numpy as np
 
 from shapeservo._io import atomic_file
 from shapeservo._validate import FloatArray
-from shapeservo.sweep.summary import Records, SweepSummary
+from shapeservo.sweep.summary import Layout, Records, SweepSummary
 
-__all__ = ["Frame", "Layout", "draw", "error_curves", "plot_sweep"]
+__all__ = ["Frame", "draw", "error_curves", "plot_sweep"]
 
 _CHAR_IN = 0.058  # the mean width of a 7 pt character (inches), for the margin of the rate panel's labels
 
@@ -43,19 +42,6 @@ def error_curves(runs: Records, label: str) -> FloatArray:
 def plot_sweep(summary: SweepSummary, runs: Records, path: Path) -> Path:
     """Writes the two-panel figure atomically to ``path``."""
     return draw(summary, {row.combination: error_curves(runs, row.combination) for row in summary.rows}, path)
-
-
-@dataclass(frozen=True)
-class Layout:
-    """What the figure shows before any run is done: the scenario, the number of seeds and the combinations."""
-
-    scenario: str
-    seeds: int
-    labels: tuple[str, ...]
-
-    @classmethod
-    def of(cls, summary: SweepSummary) -> Layout:
-        return cls(summary.scenario, len(summary.seeds), tuple(r.combination for r in summary.rows))
 
 
 class Frame:

@@ -21,7 +21,7 @@ from typing import Any
 
 from shapeservo._io import atomic_file, write_json
 
-__all__ = ["CombinationSummary", "SweepSummary", "summarise", "wilson_interval"]
+__all__ = ["CombinationSummary", "Layout", "SweepSummary", "summarise", "wilson_interval"]
 
 _Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal distribution
 
@@ -127,6 +127,20 @@ class SweepSummary:
                 f"{_num(r.worker_rss_mb_max, 0)} | {fails} |"
             )
         return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """What a summary will hold before any run is done (what sweep.png is laid out from): the scenario,
+    the number of seeds and the combinations, in the order of its rows."""
+
+    scenario: str
+    seeds: int
+    labels: tuple[str, ...]
+
+    @classmethod
+    def of(cls, summary: SweepSummary) -> Layout:
+        return cls(summary.scenario, len(summary.seeds), tuple(r.combination for r in summary.rows))
 
 
 def _nan_for_null(row: Mapping[str, Any], floats: set[str]) -> dict[str, Any]:
