@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 NAME = "sweep"
@@ -37,6 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # One BLAS thread in the driver, hence in the workers it forks (which inherit NumPy as imported
+    # here) and those it spawns (which inherit the variable): the loop's matrices are far too small
+    # to share, and OpenBLAS's second thread, spinning after each call, took 0.15 s of CPU from a
+    # 20-run a4-sheet sweep (its workers each had one, competing with the other worker's core).
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from shapeservo.sweep import sweep
 
     summary = sweep(

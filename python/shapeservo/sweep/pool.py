@@ -28,8 +28,10 @@ from shapeservo.sweep.run import RunFn, RunRecord, RunSpec, crashed, execute, si
 
 __all__ = ["WORKER_ENV", "Backend", "InProcess", "ProcessPool", "default_workers", "fork_is_safe", "forking"]
 
-#: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP.
-WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+#: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP,
+#: and one BLAS thread (NumPy's OpenBLAS reads it when NumPy is imported: a Ray task's process; the
+#: ``shapeservo sweep`` driver sets it for itself, so that its forked workers inherit it).
+WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 class Backend(Protocol):
