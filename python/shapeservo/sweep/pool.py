@@ -17,64 +17,27 @@ import os
 import signal
 import threading
 import time
-import warnings
 from collections import deque
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
 from typing import Protocol
 
+from shapeservo.sweep.procs import default_workers, fork_is_safe, forking
 from shapeservo.sweep.run import RunFn, RunRecord, RunSpec, crashed, execute, simulate_run
 
 __all__ = ["WORKER_ENV", "Backend", "InProcess", "ProcessPool", "default_workers", "fork_is_safe", "forking"]
 
-#: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP.
-WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+#: Set in every worker (pool process or Ray task): one core thread per worker, as Ray does for OpenMP,
+#: and one BLAS thread (NumPy's OpenBLAS reads it when NumPy is imported: a Ray task's process; the
+#: ``shapeservo sweep`` driver sets it for itself, so that its forked workers inherit it).
+WORKER_ENV = {"RAYON_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 class Backend(Protocol):
     """Executes runs; ``results`` yields one record per spec as runs finish and stops its workers when left."""
 
     def results(self, specs: Iterable[RunSpec]) -> Iterator[RunRecord]: ...
-
-
-def default_workers() -> int:
-    """The number of cores this process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def fork_is_safe() -> bool:
-    """Whether this process may ``fork()`` pool workers: on a POSIX system, with no thread of its own
-    but the main one, and before the core's thread pool (rayon's) was ever used here.
-
-    A forked child has only the forking thread. A lock held by another Python thread at that
-    moment would stay held in the child, so no other Python thread may exist (the driver forks
-    before its progress bar and its import thread start). Rayon's pool keeps its threads in
-    bookkeeping the child inherits without the threads, so the child's first parallel call
-    would wait forever: :func:`shapeservo._core.global_pool_used` tells whether this process ever
-    touched it (the driver never does: validating scenarios is serial; a ``--workers 1`` sweep
-    earlier in the same Python session would have). The other native threads here, the
-    OpenBLAS servers of NumPy and OpenCV, stop themselves before a fork (``pthread_atfork``)
-    and start again on demand, in the parent and in the child.
-    """
-    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() != 1:
-        return False
-    from shapeservo import _core
-
-    return not _core.global_pool_used()
-
-
-@contextmanager
-def forking() -> Iterator[None]:
-    """Around a fork that :func:`fork_is_safe` allowed: Python >= 3.12 warns on any fork while native
-    threads exist (here the OpenBLAS servers, which handle it)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*multi-threaded.*fork", category=DeprecationWarning)
-        yield
 
 
 def _ready() -> None:
@@ -118,9 +81,12 @@ class InProcess:
 class ProcessPool:
     """``workers`` processes (a ``ProcessPoolExecutor``): forked when :func:`fork_is_safe`, else spawned.
 
-    At most ``workers`` runs are in flight, so a run whose worker dies (``BrokenProcessPool``) is
-    one of them: every run that was in flight is re-run alone in a fresh pool, and the one that
-    breaks the pool while alone is recorded as ``crash``; the others complete normally.
+    At most two runs per worker are in flight: the one it computes and its next, already sent, so
+    that a worker goes on the moment it finishes a run instead of waiting for the driver to write
+    the record and send another (about 10 ms a run, a tenth of an a4-sheet run). A run whose
+    worker dies (``BrokenProcessPool``) is one of them: every run that was in flight is re-run
+    alone in a fresh pool, and the one that breaks the pool while alone is recorded as ``crash``;
+    the others complete normally.
     """
 
     def __init__(
@@ -139,8 +105,11 @@ class ProcessPool:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         method = "fork" if fork_is_safe() else "spawn"
-        if method == "fork":
-            import shapeservo.servo  # noqa: F401  (imported once here, inherited by every worker)
+        if method == "fork":  # imported once here, inherited by every worker:
+            import numpy.ma  # NumPy imports it on the first median (the runs', the summary's)
+            import numpy.random  # noqa: F401  (imported on first use: each run's generator)
+
+            import shapeservo.servo  # noqa: F401  (the loop)
         context = multiprocessing.get_context(method)
         pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
         with forking():
@@ -171,7 +140,7 @@ class ProcessPool:
                 alone = True
             elif not suspects:
                 alone = False
-                while todo and len(inflight) < self.workers:
+                while todo and len(inflight) < 2 * self.workers:
                     spec = todo.popleft()
                     inflight[pool.submit(execute, spec, self.timeout_s, self.run_fn)] = spec
             done, _ = wait(inflight, return_when=FIRST_COMPLETED)
