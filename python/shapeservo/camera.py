@@ -6,7 +6,6 @@ from os import PathLike
 from pathlib import Path
 from typing import cast
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -100,6 +99,8 @@ class Camera:
                 f"pixel {int(far[0])} {px[far[0]].tolist()} is more than {MAX_DISTORTED_OFFSET_PX:g} px from the "
                 "principal point: too far outside the image to undistort"
             )
+        import cv2  # imported here: a camera without distortion (every simulation) does not need OpenCV
+
         und = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2).astype(np.float64)
         bad = np.flatnonzero(~np.isfinite(und).all(axis=1))
         if bad.size:  # far outside the image, the distortion model has no inverse
@@ -137,6 +138,8 @@ class Camera:
                 uvw = p @ self.K.T
                 px: FloatArray = uvw[:, :2] / uvw[:, 2:]
             else:
+                import cv2
+
                 projected, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.dist)
                 px = projected.reshape(-1, 2).astype(np.float64)
         bad = np.flatnonzero(~np.isfinite(px).all(axis=1))
