@@ -25,8 +25,8 @@
 //! form to within rounding: |Δf| ≲ 4 ε s α for the same inputs. The AVX2
 //! path performs exactly the portable path's operations in the same order
 //! (|d|² as (d_x² + d_y²) + (d_z² + 0), the same FMAs), so the two agree bit
-//! for bit; AVX-512 differs from them by at most a few ulp per projection
-//! (tested). Results are deterministic for a given path and thread count:
+//! for bit; AVX-512, which forms |d|² as fma(d_y, d_y, d_x²) + d_z², differs
+//! from them by at most a few ulp per projection (tested). Results are deterministic for a given path and thread count:
 //! every constraint goes through the same operations whether it falls in a
 //! full vector step or in a group's tail (tested for every split). Constraints shorter than √(1e-300) m have no
 //! direction and are skipped (as before: |d| = 0 was skipped). The path is
@@ -382,18 +382,31 @@ mod avx512 {
     #[inline]
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
     fn single(a: &mut Packed, b: &mut Packed, rest: f64, gain: f64) {
-        let d = a.sub(b);
-        let d2: [f64; 4] = std::array::from_fn(|c| d.0[c] * d.0[c]);
-        let f = factor_one((d2[0] + d2[1]) + (d2[2] + d2[3]), gain * rest, gain);
-        *a = Packed(std::array::from_fn(|c| (-f).mul_add(d.0[c], a.0[c])));
-        *b = Packed(std::array::from_fn(|c| f.mul_add(d.0[c], b.0[c])));
+        let [x, y, z, w] = a.sub(b).0;
+        let f = factor_one(y.mul_add(y, x * x) + w.mul_add(w, z * z), gain * rest, gain);
+        let d = [x, y, z, w];
+        *a = Packed(std::array::from_fn(|c| (-f).mul_add(d[c], a.0[c])));
+        *b = Packed(std::array::from_fn(|c| f.mul_add(d[c], b.0[c])));
+    }
+
+    /// The constraint in the low half of register `m` of a step; constraint
+    /// `low(m) + 2` is in its high half.
+    const fn low(m: usize) -> usize {
+        m + 2 * (m / 2)
     }
 
     /// One step of eight constraints between the particles at `x + o[k][0]`
     /// and `x + o[k][1]` (offsets in doubles), two constraints per 512-bit
-    /// register. (Tried: one particle per 256-bit register, |d|² gathered
-    /// into one 512-bit register and f broadcast back from memory, which
-    /// avoids the inserts and extracts: 12 % slower at 10,000 particles.)
+    /// register: register m holds constraints [`low`]`(m)` and `low(m) + 2`
+    /// (0 and 2, 1 and 3, 4 and 6, 5 and 7), so that |d|² comes out in
+    /// constraint order. (Tried: one particle per 256-bit register, |d|²
+    /// gathered into one 512-bit register and f broadcast back from memory,
+    /// which avoids the inserts and extracts: 12 % slower at 10,000
+    /// particles; the loads of step k + 1 issued before the stores of step k
+    /// (software pipelining): 15 % slower; the tail as one more step padded
+    /// with zero-length pairs instead of [`single`]: no faster; prefetching
+    /// the particles of a later step: 5-10 % slower. benches/README.md has
+    /// where the time goes.)
     ///
     /// # Safety
     /// AVX-512 F, VL and DQ are available; the 16 particles are distinct,
@@ -402,45 +415,57 @@ mod avx512 {
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
     unsafe fn step(x: *mut f64, o: &[[u32; 2]; 8], l: &[f64; 8], gain: f64) {
         let g = _mm512_set1_pd(gain);
-        // |d|² comes out in the constraint order 0 2 1 3 4 6 5 7 (a self-inverse permutation).
-        let order = _mm512_setr_epi64(0, 2, 1, 3, 4, 6, 5, 7);
-        let spread = [
-            _mm512_setr_epi64(0, 0, 0, 0, 2, 2, 2, 2),
-            _mm512_setr_epi64(1, 1, 1, 1, 3, 3, 3, 3),
-            _mm512_setr_epi64(4, 4, 4, 4, 6, 6, 6, 6),
-            _mm512_setr_epi64(5, 5, 5, 5, 7, 7, 7, 7),
-        ];
         let at = |k: usize, side: usize| x.wrapping_add(o[k][side] as usize);
         // SAFETY: guaranteed by the caller.
         unsafe {
-            // Constraints 2k and 2k+1 share a register: a[k] = [x_i(2k), x_i(2k+1)], b[k] likewise for x_j.
             let mut a = [_mm512_set1_pd(0.0); 4];
             let mut b = [_mm512_set1_pd(0.0); 4];
             let mut d = [_mm512_set1_pd(0.0); 4];
-            let mut d2 = [_mm512_set1_pd(0.0); 4];
-            for k in 0..4 {
-                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(2 * k, 0)));
-                a[k] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(2 * k + 1, 0)));
-                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(2 * k, 1)));
-                b[k] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(2 * k + 1, 1)));
-                d[k] = _mm512_sub_pd(a[k], b[k]);
-                d2[k] = _mm512_mul_pd(d[k], d[k]);
+            for m in 0..4 {
+                let c = low(m);
+                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(c, 0)));
+                a[m] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(c + 2, 0)));
+                let lo = _mm512_castpd256_pd512(_mm256_load_pd(at(c, 1)));
+                b[m] = _mm512_insertf64x4::<1>(lo, _mm256_load_pd(at(c + 2, 1)));
+                d[m] = _mm512_sub_pd(a[m], b[m]);
             }
-            // Per 128-bit lane: (dx² + dy²) and (dz² + 0) of two constraints, then their sum.
-            let s01 = _mm512_add_pd(_mm512_unpacklo_pd(d2[0], d2[1]), _mm512_unpackhi_pd(d2[0], d2[1]));
-            let s23 = _mm512_add_pd(_mm512_unpacklo_pd(d2[2], d2[3]), _mm512_unpackhi_pd(d2[2], d2[3]));
+            // Per 128-bit lane, two constraints: [dx, dx'] and [dy, dy'], or [dz, dz'] and [0, 0];
+            // dx² + dy² and dz² + 0² as one multiply and one FMA.
+            let sum = |u: __m512d, v: __m512d| {
+                let (lo, hi) = (_mm512_unpacklo_pd(u, v), _mm512_unpackhi_pd(u, v));
+                _mm512_fmadd_pd(hi, hi, _mm512_mul_pd(lo, lo))
+            };
+            let (s01, s23) = (sum(d[0], d[1]), sum(d[2], d[3]));
             let xy = _mm512_shuffle_f64x2::<0b10_00_10_00>(s01, s23);
             let zw = _mm512_shuffle_f64x2::<0b11_01_11_01>(s01, s23);
             let sq = _mm512_add_pd(xy, zw);
-            let gl = _mm512_mul_pd(g, _mm512_permutexvar_pd(order, _mm512_loadu_pd(l.as_ptr())));
+            let gl = _mm512_mul_pd(g, _mm512_loadu_pd(l.as_ptr()));
             let f = factor(sq, gl, g);
-            for k in 0..4 {
-                let fk = _mm512_permutexvar_pd(spread[k], f);
-                let (na, nb) = (_mm512_fnmadd_pd(fk, d[k], a[k]), _mm512_fmadd_pd(fk, d[k], b[k]));
-                _mm256_store_pd(at(2 * k, 0), _mm512_castpd512_pd256(na));
-                _mm256_store_pd(at(2 * k + 1, 0), _mm512_extractf64x4_pd::<1>(na));
-                _mm256_store_pd(at(2 * k, 1), _mm512_castpd512_pd256(nb));
-                _mm256_store_pd(at(2 * k + 1, 1), _mm512_extractf64x4_pd::<1>(nb));
+            let spread = |c: i64| _mm512_permutexvar_pd(_mm512_setr_epi64(c, c, c, c, c + 2, c + 2, c + 2, c + 2), f);
+            let mut na = [_mm512_set1_pd(0.0); 4];
+            let mut nb = [_mm512_set1_pd(0.0); 4];
+            for m in 0..4 {
+                let fm = spread(low(m) as i64);
+                (na[m], nb[m]) = (_mm512_fnmadd_pd(fm, d[m], a[m]), _mm512_fmadd_pd(fm, d[m], b[m]));
+            }
+            // Each side in constraint order. The j offsets are read again (volatile, so that they are
+            // not kept in registers since the loads): 8 offsets stay live across the arithmetic
+            // instead of 16, which leaves no spills, whose stores competed with the particles' 16
+            // for the one store per cycle.
+            for m in [0, 2] {
+                let c = low(m);
+                _mm256_store_pd(at(c, 0), _mm512_castpd512_pd256(na[m]));
+                _mm256_store_pd(at(c + 1, 0), _mm512_castpd512_pd256(na[m + 1]));
+                _mm256_store_pd(at(c + 2, 0), _mm512_extractf64x4_pd::<1>(na[m]));
+                _mm256_store_pd(at(c + 3, 0), _mm512_extractf64x4_pd::<1>(na[m + 1]));
+            }
+            let j = |k: usize| x.wrapping_add(std::ptr::read_volatile(&raw const o[k][1]) as usize);
+            for m in [0, 2] {
+                let c = low(m);
+                _mm256_store_pd(j(c), _mm512_castpd512_pd256(nb[m]));
+                _mm256_store_pd(j(c + 1), _mm512_castpd512_pd256(nb[m + 1]));
+                _mm256_store_pd(j(c + 2), _mm512_extractf64x4_pd::<1>(nb[m]));
+                _mm256_store_pd(j(c + 3), _mm512_extractf64x4_pd::<1>(nb[m + 1]));
             }
         }
     }
