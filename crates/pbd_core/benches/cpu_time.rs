@@ -13,6 +13,8 @@
 //!   two gripped patches, 100 iterations, in a 1-thread rayon pool, per
 //!   iteration (the `tracker` bench's `big/10000_particles_threads/1`).
 //!
+//! * `skeleton/N` (AVX-512 only): the kernel's loads and stores of the same
+//!   pass without its arithmetic (the floor that memory traffic sets);
 //! * with `CPU_TIME_SWEEP=1`: `projection/N` for grids of 400 to 40,000
 //!   particles instead of the iterations (how the cost per projection grows
 //!   as the particles leave the L1 and L2 caches).
@@ -89,6 +91,67 @@ fn projection(rows: usize, cols: usize) {
     measure(&format!("projection/{}", t.len()), c.len() as f64, "projection", || {
         c.project_packed(black_box(&mut packed), 1, usize::MAX);
     });
+    #[cfg(target_arch = "x86_64")]
+    if pbd_core::packed::Kernel::active() == pbd_core::packed::Kernel::Avx512 {
+        let steps = skeleton::steps(&c);
+        measure(&format!("skeleton/{}", t.len()), c.len() as f64, "projection", || {
+            // SAFETY: AVX-512 is available; the steps' particles are in bounds and distinct within a step.
+            unsafe { skeleton::pass(black_box(&mut packed), &steps) };
+        });
+    }
+}
+
+/// The AVX-512 kernel's memory traffic without its arithmetic: per step of 8
+/// constraints the same 16 loads, 8 inserts, 8 extracts and 16 stores (each
+/// pair's particles swapped), group after group; a group's tail is left out.
+#[cfg(target_arch = "x86_64")]
+mod skeleton {
+    use std::arch::x86_64::{
+        _mm256_load_pd, _mm256_store_pd, _mm512_castpd256_pd512, _mm512_castpd512_pd256, _mm512_extractf64x4_pd,
+        _mm512_insertf64x4,
+    };
+
+    use pbd_core::packed::Packed;
+    use pbd_core::Constraints;
+
+    /// Every group's full steps of 8 pairs of particle indices.
+    pub fn steps(c: &Constraints) -> Vec<[[usize; 2]; 8]> {
+        let mut steps = Vec::new();
+        for g in c.groups() {
+            let ks: Vec<usize> = g.clone().collect();
+            steps.extend(ks.chunks_exact(8).map(|s| std::array::from_fn(|k| c.pair(s[k]))));
+        }
+        steps
+    }
+
+    /// One pass of the skeleton.
+    ///
+    /// # Safety
+    /// AVX-512 F is available; the indices are in bounds and distinct within a step.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn pass(x: &mut [Packed], steps: &[[[usize; 2]; 8]]) {
+        let x = x.as_mut_ptr().cast::<f64>();
+        for s in steps {
+            let at = |k: usize, side: usize| x.wrapping_add(4 * s[k][side]);
+            // SAFETY: guaranteed by the caller; particles are 32-byte aligned.
+            unsafe {
+                for m in [0, 1, 4, 5] {
+                    let a = _mm512_insertf64x4::<1>(
+                        _mm512_castpd256_pd512(_mm256_load_pd(at(m, 0))),
+                        _mm256_load_pd(at(m + 2, 0)),
+                    );
+                    let b = _mm512_insertf64x4::<1>(
+                        _mm512_castpd256_pd512(_mm256_load_pd(at(m, 1))),
+                        _mm256_load_pd(at(m + 2, 1)),
+                    );
+                    _mm256_store_pd(at(m, 0), _mm512_castpd512_pd256(b));
+                    _mm256_store_pd(at(m + 2, 0), _mm512_extractf64x4_pd::<1>(b));
+                    _mm256_store_pd(at(m, 1), _mm512_castpd512_pd256(a));
+                    _mm256_store_pd(at(m + 2, 1), _mm512_extractf64x4_pd::<1>(a));
+                }
+            }
+        }
+    }
 }
 
 fn observe(truth: &[Vec3], ids: Vec<usize>) -> Observations {
