@@ -6,13 +6,16 @@
 //! constraints touch the same particle. Each group holds constraints of one
 //! strength only (A and B are coloured apart), so the kernel loads the gain
 //! once per group, and a group is sorted by particle index, so that the
-//! chunks of two threads write apart in memory (no false sharing).
+//! chunks of two threads write apart in memory (no false sharing). A lone
+//! thread projects the groups in a cache-blocked order with the same result
+//! bit for bit ([`crate::schedule`]).
 
 use std::ops::Range;
 
 use crate::error::{self, Error};
 use crate::packed::{self, pack, unpack, Packed};
 use crate::parallel::{self, Halt, SharedParticles, Team};
+use crate::schedule;
 use crate::template::{Template, Vec3};
 use crate::tracker::{StopCheck, NEVER_STOP};
 
@@ -38,6 +41,8 @@ pub struct Constraints {
     rest_m: Vec<f64>,
     groups: Vec<Range<usize>>,
     group_gain: Vec<f64>,
+    /// The groups' pieces in the order a lone thread projects them ([`schedule::blocked`]).
+    serial: Vec<(usize, Range<usize>)>,
     n_particles: usize,
 }
 
@@ -98,6 +103,7 @@ impl Constraints {
         Ok(Self {
             offsets: sorted.iter().map(|p| p.map(packed::offset)).collect(),
             rest_m: sorted.iter().map(|p| (rest[p[0]] - rest[p[1]]).norm()).collect(),
+            serial: schedule::blocked(&sorted, &groups, rest.len()),
             groups,
             group_gain,
             n_particles: rest.len(),
@@ -195,13 +201,20 @@ impl Constraints {
     /// touches the particles meanwhile.
     pub(crate) fn project_chunks(&self, x: SharedParticles<Packed>, team: &Team<'_>) -> Result<(), Halt> {
         assert_eq!(x.len(), self.n_particles, "shape does not match the constraints");
-        let alone = team.threads() == 1; // the whole group, without the chunk's two divisions
+        if team.parts().len() == team.threads() {
+            // One thread does all the work (a team of one, or the leader alone): the blocked order,
+            // the same bits as group by group.
+            for (g, piece) in &self.serial {
+                // SAFETY: this thread alone touches the particles; indices < n_particles.
+                unsafe { self.project_range(x, *g, piece.clone()) };
+            }
+            return team.wait();
+        }
         for (g, group) in self.groups.iter().enumerate() {
-            let own = if alone { group.clone() } else { team.own(group.clone()) };
             // SAFETY: chunks of one group are disjoint and vertex-disjoint,
             // with a barrier between groups; indices < n_particles (checked
             // at construction).
-            unsafe { self.project_range(x, g, own) };
+            unsafe { self.project_range(x, g, team.own(group.clone())) };
             team.wait()?;
         }
         Ok(())
@@ -279,4 +292,27 @@ fn set_bit(words: &mut Vec<u64>, bit: usize) {
         words.resize(bit / 64 + 1, 0);
     }
     words[bit / 64] |= 1 << (bit % 64);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Constraints;
+    use crate::template::{Template, Vec3};
+
+    /// A lone thread's blocked order gives the bits of the pass group by group.
+    #[test]
+    fn the_blocked_order_gives_the_bits_of_group_order() {
+        let t = Template::grid(100, 100, 1.0, 1.0, 0.7).unwrap();
+        let c = Constraints::from_template(&t);
+        assert!(c.serial.len() > c.groups.len(), "blocked: {} pieces", c.serial.len());
+        let mut in_order = c.clone();
+        in_order.serial = c.groups.iter().cloned().enumerate().collect();
+        let wavy = |k: usize, p: &Vec3| p + Vec3::new(0.0, 0.0, 0.5 + 0.01 * (0.37 * k as f64).sin());
+        let start: Vec<Vec3> = t.rest().iter().enumerate().map(|(k, p)| wavy(k, p)).collect();
+        let (mut blocked, mut grouped) = (start.clone(), start.clone());
+        c.project_passes(&mut blocked, 3, usize::MAX);
+        in_order.project_passes(&mut grouped, 3, usize::MAX);
+        assert_ne!(blocked, start, "the passes move the particles");
+        assert_eq!(blocked, grouped);
+    }
 }

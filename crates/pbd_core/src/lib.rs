@@ -62,6 +62,7 @@ mod parallel;
 pub mod procrustes;
 pub mod quality;
 pub mod refine;
+mod schedule;
 pub mod se3;
 pub mod template;
 pub mod tracker;
