@@ -204,10 +204,9 @@ impl Constraints {
         if team.parts().len() == team.threads() {
             // One thread does all the work (a team of one, or the leader alone): the blocked order,
             // the same bits as group by group.
-            for (g, piece) in &self.serial {
-                // SAFETY: this thread alone touches the particles; indices < n_particles.
-                unsafe { self.project_range(x, *g, piece.clone()) };
-            }
+            // SAFETY: this thread alone touches the particles; indices < n_particles (checked at
+            // construction); the pieces lie within the constraints and groups.
+            unsafe { packed::project_pieces(x.ptr(), &self.offsets, &self.rest_m, &self.serial, &self.group_gain) };
             return team.wait();
         }
         for (g, group) in self.groups.iter().enumerate() {

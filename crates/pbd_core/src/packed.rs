@@ -191,6 +191,32 @@ pub(crate) unsafe fn project_range(x: *mut Packed, offsets: &[[u32; 2]], rest: &
     unsafe { Kernel::active().project(x, offsets, rest, gain) };
 }
 
+/// Eq. (2) on `pieces` in order, each (group, range of constraints) with
+/// the group's gain, with [`Kernel::active`]: one dispatch for all of them,
+/// and on AVX-512 one loop that keeps the kernel's constants in registers.
+///
+/// # Safety
+/// As [`Kernel::project`] without the CPU condition, for every piece; the
+/// ranges lie within `offsets` and `rest`, the groups within `gains`.
+pub(crate) unsafe fn project_pieces(
+    x: *mut Packed,
+    offsets: &[[u32; 2]],
+    rest: &[f64],
+    pieces: &[(usize, std::ops::Range<usize>)],
+    gains: &[f64],
+) {
+    let kernel = Kernel::active();
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx512 {
+        // SAFETY: supported; the rest is the caller's.
+        return unsafe { avx512::project_pieces(x.cast(), offsets, rest, pieces, gains) };
+    }
+    for (g, r) in pieces {
+        // SAFETY: supported; the rest is the caller's.
+        unsafe { kernel.project(x, &offsets[r.clone()], &rest[r.clone()], gains[*g]) };
+    }
+}
+
 /// The particle at `offset` doubles from `x`.
 ///
 /// # Safety
@@ -334,6 +360,7 @@ mod avx512 {
     ///
     /// # Safety
     /// AVX-512 F, VL and DQ are available; otherwise as [`super::Kernel::project`].
+    #[inline]
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
     pub(super) unsafe fn project_range(x: *mut f64, offsets: &[[u32; 2]], rest: &[f64], gain: f64) {
         let (octs, tail) = offsets.as_chunks::<8>();
@@ -345,6 +372,24 @@ mod avx512 {
         for (&[i, j], &l) in tail.iter().zip(rest_tail) {
             // SAFETY: distinct, in bounds, not touched by another thread (guaranteed by the caller).
             unsafe { single(at(x, i), at(x, j), l, gain) };
+        }
+    }
+
+    /// [`super::project_pieces`] on AVX-512.
+    ///
+    /// # Safety
+    /// AVX-512 F, VL and DQ are available; otherwise as [`super::project_pieces`].
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    pub(super) unsafe fn project_pieces(
+        x: *mut f64,
+        offsets: &[[u32; 2]],
+        rest: &[f64],
+        pieces: &[(usize, std::ops::Range<usize>)],
+        gains: &[f64],
+    ) {
+        for (g, r) in pieces {
+            // SAFETY: forwarded from the caller.
+            unsafe { project_range(x, &offsets[r.clone()], &rest[r.clone()], gains[*g]) };
         }
     }
 
