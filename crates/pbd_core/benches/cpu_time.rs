@@ -13,8 +13,9 @@
 //!   two gripped patches, 100 iterations, in a 1-thread rayon pool, per
 //!   iteration (the `tracker` bench's `big/10000_particles_threads/1`).
 //!
-//! * `skeleton/N` (AVX-512 only): the kernel's loads and stores of the same
-//!   pass without its arithmetic (the floor that memory traffic sets);
+//! * `skeleton/N` (AVX-512 only): the kernel's loads and stores of a pass in
+//!   group order without its arithmetic (the floor that memory traffic sets
+//!   without the lone thread's cache blocking);
 //! * with `CPU_TIME_SWEEP=1`: `projection/N` for grids of 400 to 40,000
 //!   particles instead of the iterations (how the cost per projection grows
 //!   as the particles leave the L1 and L2 caches).
