@@ -91,7 +91,8 @@ def _as_uint8(img: np.ndarray) -> np.ndarray:
     if img.dtype == np.uint8:
         return img
     if img.dtype == np.uint16:
-        return (img >> 8).astype(np.uint8)
+        high_byte: np.ndarray = np.right_shift(img, 8)
+        return high_byte.astype(np.uint8)
     kind = img.dtype.kind
     if kind in "iuf":
         lo, hi = img.min(), img.max()
