@@ -76,8 +76,10 @@
 //! factorisation that fails is then a rejected step (λ grows). The c_ij are
 //! updated after each accepted step and held within it. H is sparse (a 3 x 3
 //! block per particle and per mesh edge); it is factorised by the `faer`
-//! crate's sparse supernodal Cholesky (LLᵀ) with an AMD ordering computed once per set of
-//! unknowns, then only the numeric factorisation is redone per iteration into
+//! crate's sparse supernodal Cholesky (LLᵀ) with an ordering computed once per set of
+//! unknowns (AMD, or the template's own numbering where its envelope is within
+//! 1.3 x AMD's fill: a band with wider supernodes, faster on small sheets), then
+//! only the numeric factorisation is redone per iteration into
 //! pre-allocated storage: the loop does not allocate. A step is accepted when
 //! it lowers E and keeps every visible particle in front of the camera;
 //! λ starts at 1 and follows Nielsen's rule (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν,

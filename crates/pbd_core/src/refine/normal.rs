@@ -95,18 +95,7 @@ impl Normal {
         }
         let dim = 3 * free;
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-        let symbolic = factorize_symbolic_cholesky(
-            pattern,
-            Side::Upper,
-            SymmetricOrdering::Amd,
-            CholeskySymbolicParams {
-                // Supernodal (dense blocks) even where faer's flop estimate picks the
-                // simplicial variant: 1.5 x faster on the 90-particle sheet.
-                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
-                ..CholeskySymbolicParams::default()
-            },
-        )
-        .map_err(|e| Error::Underdetermined(format!("refinement: symbolic factorisation failed ({e:?})")))?;
+        let symbolic = symbolic_factor(pattern)?;
         let scratch = StackReq::any_of(&[
             symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()),
             symbolic.solve_in_place_scratch::<f64>(1, Par::Seq),
@@ -185,5 +174,61 @@ impl Normal {
     /// Index of the diagonal entry of unknown `j` in the value arrays.
     pub(super) fn diagonal_index(&self, j: usize) -> usize {
         self.col_ptr[j + 1] - 1
+    }
+}
+
+/// Envelope of the template's own numbering, relative to the fill of AMD's,
+/// below which the template's numbering is kept: the factor in that order
+/// stays inside the envelope, and on a sheet numbered row by row it is a band
+/// whose wide supernodes faer factorises faster than AMD's narrower ones
+/// (9 x 10 sheet with the curvature-variation prior: 145 against 165 µs per
+/// factorisation, 1.23 x AMD's fill). On a large sheet the band is far wider
+/// than AMD's fill and AMD is kept.
+const BAND_FILL_RATIO: f64 = 1.3;
+
+/// The symbolic Cholesky factorisation of H: AMD's ordering or the template's
+/// own numbering where that is a narrow band ([`BAND_FILL_RATIO`]).
+fn symbolic_factor(pattern: SymbolicSparseColMatRef<'_, usize>) -> Result<SymbolicCholesky<usize>> {
+    let factor = |ordering| {
+        factorize_symbolic_cholesky(
+            pattern,
+            Side::Upper,
+            ordering,
+            CholeskySymbolicParams {
+                // Supernodal (dense blocks) even where faer's flop estimate picks the
+                // simplicial variant: 1.5 x faster on the 90-particle sheet.
+                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                ..CholeskySymbolicParams::default()
+            },
+        )
+        .map_err(|e| Error::Underdetermined(format!("refinement: symbolic factorisation failed ({e:?})")))
+    };
+    let amd = factor(SymmetricOrdering::Amd)?;
+    // Upper triangle by columns: column j of the factor lies in rows first(j)..=j.
+    let envelope: usize = (0..pattern.ncols())
+        .map(|j| pattern.row_idx_of_col_raw(j).iter().min().map_or(0, |&first| j + 1 - first))
+        .sum();
+    if (envelope as f64) <= BAND_FILL_RATIO * amd.len_val() as f64 {
+        factor(SymmetricOrdering::Identity)
+    } else {
+        Ok(amd)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::template::Template;
+
+    fn normal(rows: usize, cols: usize) -> Normal {
+        let template = Template::grid(rows, cols, 0.297, 0.210, 1.0).unwrap();
+        Normal::new(template.len(), template.edges_a(), &Stencil::variation(&template), &[]).unwrap()
+    }
+
+    #[test]
+    fn a_small_sheet_keeps_its_band_and_a_large_one_takes_amd() {
+        let (small, large) = (normal(9, 10), normal(100, 100));
+        assert!(small.symbolic.perm().is_none(), "the 9 x 10 sheet is factorised in its own numbering");
+        assert!(large.symbolic.perm().is_some(), "the 100 x 100 sheet is reordered by AMD");
     }
 }
