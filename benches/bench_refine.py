@@ -1,9 +1,10 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
-    python benches/bench_refine.py [--repeats 5] [--big] [--curvature 5]
+    python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
 
-Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles
-rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise), every particle seen with 1 px noise (seed 100).
+Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
+--sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
+every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
 """
 
 from __future__ import annotations
@@ -37,14 +38,26 @@ def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     return f"{sheet.n:>7}  PBD {cells[0]}  |  PBD + refinement {cells[1]}"
 
 
+def _sizes(text: str) -> list[tuple[int, int]]:
+    try:
+        pairs = [tuple(int(v) for v in item.lower().split("x")) for item in text.split(",")]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--sizes: {text!r} is not ROWSxCOLS,...") from exc
+    if not pairs or any(len(p) != 2 or min(p) < 3 for p in pairs):
+        raise argparse.ArgumentTypeError(f"--sizes: {text!r} is not ROWSxCOLS,... with at least 3 rows and columns")
+    return [(p[0], p[1]) for p in pairs]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--big", action="store_true", help="also the 10,000-particle sheet")
+    parser.add_argument("--sizes", type=_sizes, help="grids ROWSxCOLS,... instead of 9x10 (and 100x100 with --big)")
     parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
     args = parser.parse_args()
+    sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
     print("particles  from scratch (median time, RMSE)")
-    for rows, cols in ((9, 10), (100, 100))[: 2 if args.big else 1]:
+    for rows, cols in sizes:
         print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2), args.curvature))
 
 
