@@ -221,3 +221,18 @@ def test_builtin_mujoco_scenarios_build_their_true_shapes_in_mujoco(name: str) -
     else:  # no gravity, the paper's task: initial and desired mirror each other about the patches' plane
         assert not s.world.mujoco.gravity
         assert patch_z - up["initial"].min() == pytest.approx(up["desired"].max() - patch_z, abs=1e-3)
+
+
+@pytest.mark.parametrize(("name", "bound_mm"), [("a4-sheet-mujoco", 2.0), ("card-gravity-mujoco", 5.0)])
+def test_builtin_mujoco_scenarios_servo_to_their_bound(name: str, bound_mm: float) -> None:
+    """One seed of each MuJoCo built-in servos into its bound (2 mm / 5 mm) with the scenario's default noise.
+
+    Guards the world against the simulator's releases: MuJoCo 4.2 leaves a4-sheet-mujoco 15.4 mm off
+    (a twisted up-buckle) and card-gravity-mujoco 3.3 mm off, stalled at the iteration limit, on every seed.
+    """
+    from shapeservo.sim import simulate
+
+    result = simulate(name, seed=7)
+    assert result.converged, f"{name}: {result.stopped or 'stall'} at {result.final_max_servo_error_mm:.3f} mm"
+    assert result.final_max_servo_error_mm <= bound_mm
+    assert result.iterations < 100
