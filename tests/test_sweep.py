@@ -179,6 +179,7 @@ def test_summary_equals_what_the_run_files_say(reference) -> None:
         assert row["successes"] == sum(converged)
         assert row["success_rate"] == pytest.approx(sum(converged) / 4)
         assert row["final_error_median_mm"] == pytest.approx(np.median([d["final_max_servo_error_mm"] for d in mine]))
+        assert row["distinct_paths"] == len({json.dumps(d["max_servo_error_mm"]) for d in mine}) >= 1
         failed = sorted((d["sweep"]["seed"], d["sweep"]["reason"]) for d in mine if not d["converged"])
         assert sorted((f["seed"], f["reason"]) for f in row["failures"]) == failed
     by_label = {r["combination"]: r for r in summary["rows"]}
@@ -204,6 +205,26 @@ def test_resume_recomputes_nothing(reference) -> None:
         p: t for p, t in before.items() if p.name != "sweep.json"
     }
     assert json.loads((reference / "summary.json").read_text()) == json.loads(json.dumps(summary.to_dict()))
+
+
+def test_a_summary_written_without_a_column_of_this_version_is_recomputed(reference, tmp_path) -> None:
+    """A finished sweep whose summary.json predates a column (here distinct_paths) is summarised again
+    from its runs on resume, not answered from the stale file."""
+    import shutil
+
+    from shapeservo.sweep.resume import MANIFEST, write_manifest
+
+    out = tmp_path / "old"
+    shutil.copytree(reference, out)
+    old = json.loads((out / "summary.json").read_text())
+    for row in old["rows"]:
+        del row["distinct_paths"]
+    (out / "summary.json").write_text(json.dumps(old))
+    folders = [folder for folder, _ in json.loads((out / MANIFEST).read_text())["runs"]]
+    write_manifest(out, folders)  # the files are "as the last summary left them": only the column is missing
+    summary = sweep("a4-sheet", seeds=SEEDS, sets=SETS, out=out, backend=_NoRuns(), progress=False)
+    assert all(r.distinct_paths >= 1 for r in summary.rows)
+    assert json.loads((out / "summary.json").read_text()) == json.loads((reference / "summary.json").read_text())
 
 
 def test_sigint_halfway_then_rerun_equals_an_uninterrupted_sweep(reference, tmp_path) -> None:

@@ -3,8 +3,10 @@
 Per combination: runs, successes (``converged``), the success rate with its 95 % Wilson
 score interval, the median and 90th percentile (linear interpolation) of the final max
 servo error, the median iterations, the median of the runs' median loop times, the median
-wall and CPU time of one run in its worker, the largest peak memory of a worker, and every
-failed seed with its reason. Errors
+wall and CPU time of one run in its worker, the largest peak memory of a worker, the number of
+distinct paths (different ``max_servo_error_mm`` trajectories: 1 when every seed drove the sheet
+along the same path, so that the runs repeat one experiment), and every failed seed with its
+reason. Errors
 and iterations are over the runs that produced a result (a crash or timeout has none); the
 success rate is over all runs.
 """
@@ -62,6 +64,8 @@ class CombinationSummary:
     wall_s_median: float  # one run, in its worker
     cpu_s_median: float
     worker_rss_mb_max: float  # the largest peak resident memory of a worker
+    #: different max_servo_error_mm trajectories among the runs with a result (1: one path, repeated)
+    distinct_paths: int
     failure_counts: dict[str, int] = field(default_factory=dict)
     failures: list[dict[str, Any]] = field(default_factory=list)  # seed, reason, message
 
@@ -113,14 +117,14 @@ class SweepSummary:
         lines = [
             f"`{self.scenario}`, {len(self.seeds)} seeds ({lo}-{hi}); success = converged within the tolerance",
             "",
-            "| combination | runs | success | 95 % CI | final error median / p90 (mm) | iterations | loop (ms) | "
-            "CPU per run (s) | worker RSS (MB) | failures |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+            "| combination | runs | distinct paths | success | 95 % CI | final error median / p90 (mm) | iterations | "
+            "loop (ms) | CPU per run (s) | worker RSS (MB) | failures |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
         ]
         for r in self.rows:
             fails = ", ".join(f"{k} {v}" for k, v in r.failure_counts.items()) or "-"
             lines.append(
-                f"| {r.combination} | {r.runs} | {100 * r.success_rate:.0f} % | "
+                f"| {r.combination} | {r.runs} | {r.distinct_paths} | {100 * r.success_rate:.0f} % | "
                 f"{100 * r.success_ci95_low:.0f}-{100 * r.success_ci95_high:.0f} % | "
                 f"{_num(r.final_error_median_mm, 3)} / {_num(r.final_error_p90_mm, 3)} | "
                 f"{_num(r.iterations_median, 0)} | {_num(r.loop_ms_median, 2)} | {_num(r.cpu_s_median, 2)} | "
@@ -189,6 +193,7 @@ def summarise_combination(label: str, runs: Sequence[tuple[int, Mapping[str, Any
         wall_s_median=_median([d["sweep"].get("wall_s") for _, d in runs]),
         cpu_s_median=_median([d["sweep"].get("cpu_s") for _, d in runs]),
         worker_rss_mb_max=max((d["sweep"].get("max_rss_mb") or math.nan for _, d in runs), default=math.nan),
+        distinct_paths=len({tuple(d.get("max_servo_error_mm") or ()) for d in results}),
         failure_counts=dict(sorted(Counter(f["reason"] for f in failures).items())),
         failures=failures,
     )
