@@ -87,3 +87,11 @@ fn too_few_particles_or_one_line_of_sight_are_refused() {
     let ray = pbd_core::Observations::new(vec![0, 1, 2], &[truth[0], truth[0] * 2.0, truth[0] * 3.0], 80).unwrap();
     assert!(matches!(r.refine(&mut shape, &ray, &KnownPoints::default()), Err(Error::OneLineOfSight { particles: 3 })));
 }
+
+#[test]
+fn building_a_refiner_can_be_stopped() {
+    let scale = PixelScale::new(F_PX, F_PX, 0.0).unwrap();
+    let stopped = Refiner::new_with_stop(&a4_grid(), scale, RefineParams::default(), &|| true);
+    assert!(matches!(stopped, Err(Error::Interrupted)), "{stopped:?}");
+    assert!(Refiner::new_with_stop(&a4_grid(), scale, RefineParams::default(), NEVER_STOP).is_ok());
+}

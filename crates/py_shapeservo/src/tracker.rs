@@ -1,7 +1,8 @@
 //! `TrackerCore`: Algorithm 1 and the from-scratch inference.
 
 use numpy::{PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use pbd_core::refine::{infer_refined, refine_tracked, PixelScale, RefineOutcome, Refiner};
+use pbd_core::refine::{infer_refined, refine_tracked, PixelScale, RefineOutcome, RefineParams, Refiner};
+use pbd_core::tracker::StopCheck;
 use pbd_core::{FitQuality, KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};
 use pyo3::prelude::*;
 
@@ -21,7 +22,12 @@ type Quality = (usize, f64, f64, usize, f64, f64);
 #[pyclass(module = "shapeservo._core")]
 pub struct TrackerCore {
     inner: Tracker,
-    refiner: Refiner,
+    /// The template, for the refiner: built on the first call that refines (its
+    /// stencils cost about as much as the tracker's constraints on a large
+    /// template, and most trackers never refine).
+    template: Py<TemplateCore>,
+    refine: (PixelScale, RefineParams),
+    refiner: Option<Refiner>,
 }
 
 #[pymethods]
@@ -34,7 +40,7 @@ impl TrackerCore {
     ))]
     fn new(
         py: Python<'_>,
-        template: &TemplateCore,
+        template: Py<TemplateCore>,
         max_iters: usize,
         solver_iters: usize,
         eps: f64,
@@ -55,14 +61,12 @@ impl TrackerCore {
             refine_scale_px,
             refine_tolerance,
         )?;
+        refine.validate().map_err(CoreError)?;
         let (fx, fy, skew) = pixel_scale;
-        let template = &template.inner;
-        let (inner, refiner) = run_stoppable(py, |stop| {
-            let inner = Tracker::with_init_bending_with_stop(template, params, init_bending, stop)?;
-            let refiner = Refiner::new(template, PixelScale::new(fx, fy, skew)?, refine)?;
-            Ok((inner, refiner))
-        })?;
-        Ok(Self { inner, refiner })
+        let scale = PixelScale::new(fx, fy, skew).map_err(CoreError)?;
+        let core = &template.get().inner;
+        let inner = run_stoppable(py, |stop| Tracker::with_init_bending_with_stop(core, params, init_bending, stop))?;
+        Ok(Self { inner, template, refine: (scale, refine), refiner: None })
     }
 
     /// One frame of Algorithm 1, warm-started from the stored shape, then
@@ -81,10 +85,15 @@ impl TrackerCore {
         let mut this = slf.try_borrow_mut().map_err(|_| busy("tracker"))?;
         let (obs, known) = this.inputs(&ids, &rays, &known_ids, &known_points)?;
         let this = &mut *this;
-        let (tracker, refiner) = (&mut this.inner, &mut this.refiner);
+        let (tracker, slot, template, setup) = (&mut this.inner, &mut this.refiner, this.template.get(), this.refine);
         let out = run_stoppable(py, |stop| {
             let out = tracker.track_with_stop(&obs, &known, stop)?;
-            let refined = refine.then(|| refine_tracked(tracker, refiner, &obs, &known)).transpose()?;
+            let refined = if refine {
+                let refiner = refiner(slot, &template.inner, setup, stop)?;
+                Some(refine_tracked(tracker, refiner, &obs, &known)?)
+            } else {
+                None
+            };
             Ok((out, tracker.quality(&obs), refined))
         })?;
         Ok(this.outcome(py, out))
@@ -108,9 +117,10 @@ impl TrackerCore {
         let (obs, known) = this.inputs(&ids, &rays, &known_ids, &known_points)?;
         let params = TrackerParams { max_iters, eps_m: eps, ..this.inner.params() };
         let this = &mut *this;
-        let (tracker, refiner) = (&mut this.inner, &mut this.refiner);
+        let (tracker, slot, template, setup) = (&mut this.inner, &mut this.refiner, this.template.get(), this.refine);
         let out = run_stoppable(py, |stop| {
             let (out, refined) = if refine {
+                let refiner = refiner(slot, &template.inner, setup, stop)?;
                 infer_refined(tracker, refiner, &obs, &known, &params, stop).map(|(out, r)| (out, Some(r)))?
             } else {
                 (tracker.infer_from_scratch_with_stop(&obs, &known, &params, stop)?, None)
@@ -133,6 +143,19 @@ impl TrackerCore {
         let this = slf.try_borrow().map_err(|_| busy("tracker"))?;
         Ok(points_to_py(slf.py(), this.inner.shape()))
     }
+}
+
+/// The tracker's refiner, built in `slot` on first use (stoppable).
+fn refiner<'a>(
+    slot: &'a mut Option<Refiner>,
+    template: &pbd_core::Template,
+    (scale, params): (PixelScale, RefineParams),
+    stop: StopCheck<'_>,
+) -> Result<&'a mut Refiner, pbd_core::Error> {
+    if slot.is_none() {
+        *slot = Some(Refiner::new_with_stop(template, scale, params, stop)?);
+    }
+    Ok(slot.as_mut().expect("just built"))
 }
 
 impl TrackerCore {

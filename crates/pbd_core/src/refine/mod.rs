@@ -114,7 +114,7 @@ use nalgebra::Vector2;
 
 use crate::error::{Error, Result};
 use crate::template::{project_on_best_fit_plane, Template, Vec3};
-use crate::tracker::{KnownPoints, Observations, StopCheck, TrackOutcome, Tracker, TrackerParams};
+use crate::tracker::{KnownPoints, Observations, StopCheck, TrackOutcome, Tracker, TrackerParams, NEVER_STOP};
 
 mod chord;
 mod normal;
@@ -153,13 +153,29 @@ pub struct Refiner {
 impl Refiner {
     /// A refiner over the A-constraints (mesh edges) of the template.
     pub fn new(template: &Template, scale: PixelScale, params: RefineParams) -> Result<Self> {
+        Self::new_with_stop(template, scale, params, NEVER_STOP)
+    }
+
+    /// [`Self::new`] that asks `stop` between its stages and returns
+    /// [`Error::Interrupted`] when it says yes (on a large template the
+    /// stencils take about as long as the tracker's constraints).
+    pub fn new_with_stop(
+        template: &Template,
+        scale: PixelScale,
+        params: RefineParams,
+        stop: StopCheck<'_>,
+    ) -> Result<Self> {
         params.validate()?;
+        let check = || if stop() { Err(Error::Interrupted) } else { Ok(()) };
         let rest = template.rest();
         let edges = template.edges_a().to_vec();
         let rest_lengths = edges.iter().map(|&[i, j]| (rest[i] - rest[j]).norm()).collect();
         let flat = project_on_best_fit_plane(rest);
+        check()?;
         let chords = Chords::new(&flat, rest, &edges);
+        check()?;
         let stencils = if params.bending > 0.0 { Stencil::variation(template) } else { Vec::new() };
+        check()?;
         let screen = Screen::new(rest.len(), &edges, flat);
         let triangles = template.triangles().to_vec();
         Ok(Self { edges, rest_lengths, n: rest.len(), scale, params, screen, stencils, triangles, chords, cache: None })
