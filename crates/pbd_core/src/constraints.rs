@@ -314,4 +314,15 @@ mod tests {
         assert_ne!(blocked, start, "the passes move the particles");
         assert_eq!(blocked, grouped);
     }
+
+    /// On a large grid the blocked pieces are whole vector steps, except
+    /// each group's last: scalar tails in every piece cost 8 % of a pass.
+    #[test]
+    fn a_lone_thread_s_pieces_are_whole_vector_steps() {
+        let t = Template::grid(100, 100, 0.297, 0.210, 1.0).unwrap();
+        let c = Constraints::from_template(&t);
+        let tails = c.serial.iter().filter(|(_, r)| r.len() % 8 != 0).count();
+        assert!(c.serial.len() > c.groups.len(), "blocked: {} pieces", c.serial.len());
+        assert!(tails <= c.groups.len(), "{tails} of {} pieces end in a scalar tail", c.serial.len());
+    }
 }

@@ -16,8 +16,8 @@
 //! `span` wide their blocks differ by at most one, and the later group
 //! comes at least one step later: the order is kept. Pieces cut at whole
 //! vector steps (no scalar tails) move a boundary by up to 7 constraints,
-//! which blocks 64 particles wider usually absorb; that variant is taken
-//! when the check passes, the exact one otherwise. A sweep keeps about
+//! which blocks 64 or 128 particles wider usually absorb; the first of those
+//! that passes the check is taken, the exact one otherwise. A sweep keeps about
 //! (groups per sweep + 1) blocks of particles busy, which is sized to fit
 //! in L1. The schedule is checked (every particle meets its groups in
 //! increasing order, every constraint once) and falls back to group order
@@ -37,8 +37,10 @@ const PARTICLE_BYTES: usize = std::mem::size_of::<crate::packed::Packed>();
 pub(crate) fn blocked(pairs: &[[usize; 2]], groups: &[Range<usize>], n: usize) -> Vec<(usize, Range<usize>)> {
     let span = pairs.iter().map(|p| p[1] - p[0]).max().unwrap_or(0).max(1);
     // Pieces cut at whole vector steps need blocks a little wider than the span (checked).
-    [(span + STEP_MARGIN, STEP), (span, 1)]
-        .into_iter()
+    STEP_MARGINS
+        .iter()
+        .map(|m| (span + m, STEP))
+        .chain([(span, 1)])
         .filter_map(|(width, align)| sweeps(pairs, groups, n, width, align))
         .find(|pieces| keeps_order(pairs, pieces, n))
         .unwrap_or_else(|| groups.iter().cloned().enumerate().collect())
@@ -46,8 +48,11 @@ pub(crate) fn blocked(pairs: &[[usize; 2]], groups: &[Range<usize>], n: usize) -
 
 /// Constraints per vector step of the AVX-512 kernel: pieces start at multiples of it within their group.
 const STEP: usize = 8;
-/// Extra block width for pieces rounded to whole steps, particle indices.
-const STEP_MARGIN: usize = 64;
+/// Extra block widths tried, in this order, for pieces rounded to whole
+/// steps, particle indices (the 100 x 100 grid needs 128: with 64 a
+/// rounded boundary breaks a particle's order, and the exact schedule's
+/// scalar tails, 1,097 of its 1,180 pieces, cost 8 % of a pass).
+const STEP_MARGINS: [usize; 2] = [64, 128];
 
 /// The blocked order with blocks `width` particles wide and piece
 /// boundaries rounded down to multiples of `align` constraints from the
