@@ -609,9 +609,30 @@ impl LoopState<'_> {
 }
 
 /// v = x̂ - x (l.9), x = x̂ (l.10), then the next prediction x̂ = x + (1-μ) v
-/// (l.3); returns Σ|v|².
-#[inline]
+/// (l.3); returns Σ|v|². Where the kernel is vectorised (x86-64 with AVX2),
+/// the same code compiled for AVX2: one 256-bit load or store per particle
+/// instead of two 128-bit ones, the same bits (Rust neither fuses nor
+/// reorders floating-point operations, so the sum keeps its order).
 fn advance(x: &mut [Packed], v: &mut [Packed], p: &mut [Packed], keep: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if crate::packed::Kernel::active() != crate::packed::Kernel::Portable {
+        // SAFETY: the AVX2 and AVX-512 kernels are active only where AVX2 is available.
+        return unsafe { advance_avx2(x, v, p, keep) };
+    }
+    advance_lanes(x, v, p, keep)
+}
+
+/// [`advance`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn advance_avx2(x: &mut [Packed], v: &mut [Packed], p: &mut [Packed], keep: f64) -> f64 {
+    advance_lanes(x, v, p, keep)
+}
+
+/// The body of [`advance`].
+#[inline(always)] // into `advance_avx2`, to be compiled for AVX2 there
+#[allow(clippy::inline_always)]
+fn advance_lanes(x: &mut [Packed], v: &mut [Packed], p: &mut [Packed], keep: f64) -> f64 {
     let mut sum_sq = 0.0;
     for ((x, v), p) in x.iter_mut().zip(v.iter_mut()).zip(p.iter_mut()) {
         *v = p.sub(x);
