@@ -337,11 +337,13 @@ mod avx2 {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::{
-        __m512d, _mm256_load_pd, _mm256_store_pd, _mm512_add_pd, _mm512_castpd256_pd512, _mm512_castpd512_pd256,
+        __m256d, __m512d, _mm256_add_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_load_pd, _mm256_loadu_pd,
+        _mm256_mul_pd, _mm256_permute2f128_pd, _mm256_permute4x64_pd, _mm256_set1_pd, _mm256_store_pd, _mm256_sub_pd,
+        _mm256_unpackhi_pd, _mm256_unpacklo_pd, _mm512_add_pd, _mm512_castpd256_pd512, _mm512_castpd512_pd256,
         _mm512_cmp_pd_mask, _mm512_extractf64x4_pd, _mm512_fmadd_pd, _mm512_fnmadd_pd, _mm512_insertf64x4,
         _mm512_loadu_pd, _mm512_maskz_fnmadd_pd, _mm512_mul_pd, _mm512_permutexvar_pd, _mm512_rsqrt14_pd,
         _mm512_set1_pd, _mm512_setr_epi64, _mm512_shuffle_f64x2, _mm512_sub_pd, _mm512_unpackhi_pd, _mm512_unpacklo_pd,
-        _mm_cvtsd_f64, _mm_rsqrt14_sd, _mm_set_sd, _mm_setzero_pd, _CMP_GT_OQ,
+        _mm512_zextpd256_pd512, _mm_cvtsd_f64, _mm_rsqrt14_sd, _mm_set_sd, _mm_setzero_pd, _CMP_GT_OQ,
     };
 
     use super::{at, Packed, MIN_SQUARED_LENGTH};
@@ -353,9 +355,10 @@ mod avx512 {
     const C2: f64 = 0.375;
     const C3: f64 = 0.3125;
 
-    /// [`super::Kernel::project`] with eight constraints per step, the last
-    /// `len % 8` one at a time with the same operations in the same order
-    /// (`vrsqrt14sd` is `vrsqrt14pd` on one lane), so that a constraint's
+    /// [`super::Kernel::project`] with eight constraints per step, then the
+    /// last `len % 8` four at a time ([`quad`]) and one at a time, each with
+    /// the same operations in the same order (`vrsqrt14sd` is `vrsqrt14pd`
+    /// on one lane), so that a constraint's
     /// result does not depend on where a group is split between threads.
     ///
     /// # Safety
@@ -369,7 +372,13 @@ mod avx512 {
             // SAFETY: 16 distinct, aligned particles no other thread touches (guaranteed by the caller).
             unsafe { step(x, o, l, gain) };
         }
-        for (&[i, j], &l) in tail.iter().zip(rest_tail) {
+        let (quads, singles) = tail.as_chunks::<4>();
+        let (rest4, rest_singles) = rest_tail.as_chunks::<4>();
+        for (o, l) in quads.iter().zip(rest4) {
+            // SAFETY: 8 distinct, aligned particles no other thread touches (guaranteed by the caller).
+            unsafe { quad(x, o, l, gain) };
+        }
+        for (&[i, j], &l) in singles.iter().zip(rest_singles) {
             // SAFETY: distinct, in bounds, not touched by another thread (guaranteed by the caller).
             unsafe { single(at(x, i), at(x, j), l, gain) };
         }
@@ -432,6 +441,48 @@ mod avx512 {
         let d = [x, y, z, w];
         *a = Packed(std::array::from_fn(|c| (-f).mul_add(d[c], a.0[c])));
         *b = Packed(std::array::from_fn(|c| f.mul_add(d[c], b.0[c])));
+    }
+
+    /// Four constraints of a group's tail with the operations of [`step`] on
+    /// one particle per 256-bit register (the same result for each
+    /// constraint; about half the instructions of four [`single`]s).
+    ///
+    /// # Safety
+    /// AVX-512 F, VL and DQ are available; the 8 particles are distinct,
+    /// in bounds and 32-byte aligned.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    unsafe fn quad(x: *mut f64, o: &[[u32; 2]; 4], l: &[f64; 4], gain: f64) {
+        let at = |k: usize, side: usize| x.wrapping_add(o[k][side] as usize);
+        // SAFETY: guaranteed by the caller.
+        unsafe {
+            let a: [__m256d; 4] = std::array::from_fn(|k| _mm256_load_pd(at(k, 0)));
+            let b: [__m256d; 4] = std::array::from_fn(|k| _mm256_load_pd(at(k, 1)));
+            let d: [__m256d; 4] = std::array::from_fn(|k| _mm256_sub_pd(a[k], b[k]));
+            // [dx, dx', dz, dz'] and [dy, dy', 0, 0]: (dx² + dy², ...) and (dz² + 0², ...) as in `step`.
+            let sum = |u: __m256d, v: __m256d| {
+                let (lo, hi) = (_mm256_unpacklo_pd(u, v), _mm256_unpackhi_pd(u, v));
+                _mm256_fmadd_pd(hi, hi, _mm256_mul_pd(lo, lo))
+            };
+            let (s01, s23) = (sum(d[0], d[1]), sum(d[2], d[3]));
+            let sq = _mm256_add_pd(_mm256_permute2f128_pd::<0x20>(s01, s23), _mm256_permute2f128_pd::<0x31>(s01, s23));
+            let gl = _mm256_mul_pd(_mm256_set1_pd(gain), _mm256_loadu_pd(l.as_ptr()));
+            // The upper lanes are zero: no direction, f = 0 there.
+            let f = factor(_mm512_zextpd256_pd512(sq), _mm512_zextpd256_pd512(gl), _mm512_set1_pd(gain));
+            let f = _mm512_castpd512_pd256(f);
+            let spread = [
+                _mm256_permute4x64_pd::<0x00>(f),
+                _mm256_permute4x64_pd::<0x55>(f),
+                _mm256_permute4x64_pd::<0xAA>(f),
+                _mm256_permute4x64_pd::<0xFF>(f),
+            ];
+            for k in 0..4 {
+                _mm256_store_pd(at(k, 0), _mm256_fnmadd_pd(spread[k], d[k], a[k]));
+            }
+            for k in 0..4 {
+                _mm256_store_pd(at(k, 1), _mm256_fmadd_pd(spread[k], d[k], b[k]));
+            }
+        }
     }
 
     /// The constraint in the low half of register `m` of a step; constraint
