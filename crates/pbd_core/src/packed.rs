@@ -343,7 +343,8 @@ mod avx512 {
         _mm512_cmp_pd_mask, _mm512_extractf64x4_pd, _mm512_fmadd_pd, _mm512_fnmadd_pd, _mm512_insertf64x4,
         _mm512_loadu_pd, _mm512_maskz_fnmadd_pd, _mm512_mul_pd, _mm512_permutexvar_pd, _mm512_rsqrt14_pd,
         _mm512_set1_pd, _mm512_setr_epi64, _mm512_shuffle_f64x2, _mm512_sub_pd, _mm512_unpackhi_pd, _mm512_unpacklo_pd,
-        _mm512_zextpd256_pd512, _mm_cvtsd_f64, _mm_rsqrt14_sd, _mm_set_sd, _mm_setzero_pd, _CMP_GT_OQ,
+        _mm512_zextpd128_pd512, _mm512_zextpd256_pd512, _mm_cvtsd_f64, _mm_loadu_pd, _mm_mul_pd, _mm_rsqrt14_sd,
+        _mm_set1_pd, _mm_set_sd, _mm_setzero_pd, _CMP_GT_OQ,
     };
 
     use super::{at, Packed, MIN_SQUARED_LENGTH};
@@ -356,9 +357,9 @@ mod avx512 {
     const C3: f64 = 0.3125;
 
     /// [`super::Kernel::project`] with eight constraints per step, then the
-    /// last `len % 8` four at a time ([`quad`]) and one at a time, each with
-    /// the same operations in the same order (`vrsqrt14sd` is `vrsqrt14pd`
-    /// on one lane), so that a constraint's
+    /// last `len % 8` four, two and one at a time ([`quad`], [`pair`],
+    /// [`single`]), each with the same operations in the same order
+    /// (`vrsqrt14sd` is `vrsqrt14pd` on one lane), so that a constraint's
     /// result does not depend on where a group is split between threads.
     ///
     /// # Safety
@@ -377,6 +378,12 @@ mod avx512 {
         for (o, l) in quads.iter().zip(rest4) {
             // SAFETY: 8 distinct, aligned particles no other thread touches (guaranteed by the caller).
             unsafe { quad(x, o, l, gain) };
+        }
+        let (pairs, singles) = singles.as_chunks::<2>();
+        let (rest2, rest_singles) = rest_singles.as_chunks::<2>();
+        for (o, l) in pairs.iter().zip(rest2) {
+            // SAFETY: 4 distinct, aligned particles no other thread touches (guaranteed by the caller).
+            unsafe { pair(x, o, l, gain) };
         }
         for (&[i, j], &l) in singles.iter().zip(rest_singles) {
             // SAFETY: distinct, in bounds, not touched by another thread (guaranteed by the caller).
@@ -480,6 +487,35 @@ mod avx512 {
                 _mm256_store_pd(at(k, 0), _mm256_fnmadd_pd(spread[k], d[k], a[k]));
             }
             for k in 0..4 {
+                _mm256_store_pd(at(k, 1), _mm256_fmadd_pd(spread[k], d[k], b[k]));
+            }
+        }
+    }
+
+    /// Two constraints with the operations of [`quad`] (and of [`step`]).
+    ///
+    /// # Safety
+    /// AVX-512 F, VL and DQ are available; the 4 particles are distinct,
+    /// in bounds and 32-byte aligned.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+    unsafe fn pair(x: *mut f64, o: &[[u32; 2]; 2], l: &[f64; 2], gain: f64) {
+        let at = |k: usize, side: usize| x.wrapping_add(o[k][side] as usize);
+        // SAFETY: guaranteed by the caller.
+        unsafe {
+            let a: [__m256d; 2] = std::array::from_fn(|k| _mm256_load_pd(at(k, 0)));
+            let b: [__m256d; 2] = std::array::from_fn(|k| _mm256_load_pd(at(k, 1)));
+            let d: [__m256d; 2] = std::array::from_fn(|k| _mm256_sub_pd(a[k], b[k]));
+            let (lo, hi) = (_mm256_unpacklo_pd(d[0], d[1]), _mm256_unpackhi_pd(d[0], d[1]));
+            let s = _mm256_fmadd_pd(hi, hi, _mm256_mul_pd(lo, lo));
+            // (xy + zw, xy' + zw', zw + xy, zw' + xy'): |d|² of both in the low lanes (addition commutes).
+            let sq = _mm256_add_pd(s, _mm256_permute2f128_pd::<0x01>(s, s));
+            let gl = _mm_mul_pd(_mm_set1_pd(gain), _mm_loadu_pd(l.as_ptr()));
+            let f = factor(_mm512_zextpd256_pd512(sq), _mm512_zextpd128_pd512(gl), _mm512_set1_pd(gain));
+            let f = _mm512_castpd512_pd256(f);
+            let spread = [_mm256_permute4x64_pd::<0x00>(f), _mm256_permute4x64_pd::<0x55>(f)];
+            for k in 0..2 {
+                _mm256_store_pd(at(k, 0), _mm256_fnmadd_pd(spread[k], d[k], a[k]));
                 _mm256_store_pd(at(k, 1), _mm256_fmadd_pd(spread[k], d[k], b[k]));
             }
         }
