@@ -4,8 +4,10 @@
 //! cycles per loop iteration (thread CPU time, medians of 7 runs), beside
 //! what the textbook port model of Sapphire Rapids gives (512-bit FMA on
 //! ports 0 and 5, shuffles on 5, two vector loads and two stores per cycle,
-//! stores to different cache lines one per cycle). Independent instructions
-//! only, so throughput, not latency. benches/README.md reads the results.
+//! stores to different cache lines one per cycle); then the latency of the
+//! links of the kernel's dependent chain (arithmetic, shuffles, a store and
+//! the load that reads it back), in cycles per link. benches/README.md reads
+//! the results.
 //! `cargo run --release -p pbd_core --example port_probe` (x86-64 with AVX-512).
 
 #[cfg(target_arch = "x86_64")]
@@ -75,6 +77,18 @@ mod probe {
         };
     }
 
+    /// The instructions `$s` four or eight times.
+    macro_rules! x4 {
+        ($s:expr) => {
+            concat!($s, $s, $s, $s)
+        };
+    }
+    macro_rules! x8 {
+        ($s:expr) => {
+            concat!($s, $s, $s, $s, $s, $s, $s, $s)
+        };
+    }
+
     /// 8 ymm stores, two to each of 4 cache lines.
     macro_rules! stores_paired {
         () => {
@@ -90,7 +104,7 @@ mod probe {
         };
     }
 
-    /// A probe's name, the textbook model's cycles and the loop.
+    /// A probe's name, the textbook model's cycles (for a chain: its links) and the loop.
     type Row<'a> = (&'a str, f64, &'a dyn Fn(u64));
 
     pub fn main() {
@@ -113,6 +127,46 @@ mod probe {
         println!("{:<44} {:>8} {:>9}", "per iteration", "cycles", "model");
         for (name, expected, f) in rows {
             println!("{name:<44} {:>8.2} {expected:>9.1}", time(f) / ns_per_cycle);
+        }
+        // Latencies: each loop iteration is one chain of `links` dependent links.
+        let chains: [Row<'_>; 17] = [
+            ("vfmadd231pd zmm (accumulator)", 8.0, &probe!(x8!("vfmadd231pd zmm1, zmm0, zmm0\n"))),
+            ("vaddpd zmm", 8.0, &probe!(x8!("vaddpd zmm1, zmm1, zmm0\n"))),
+            ("vmulpd zmm", 8.0, &probe!(x8!("vmulpd zmm1, zmm1, zmm0\n"))),
+            ("vrsqrt14pd zmm", 8.0, &probe!(x8!("vrsqrt14pd zmm1, zmm1\n"))),
+            ("vpermpd zmm, index register", 8.0, &probe!(x8!("vpermpd zmm1, zmm2, zmm1\n"))),
+            ("vpermpd zmm, immediate", 8.0, &probe!(x8!("vpermpd zmm1, zmm1, 0x55\n"))),
+            ("vshuff64x2 zmm", 8.0, &probe!(x8!("vshuff64x2 zmm1, zmm1, zmm1, 0x4e\n"))),
+            ("vunpcklpd zmm", 8.0, &probe!(x8!("vunpcklpd zmm1, zmm1, zmm1\n"))),
+            ("ymm store, ymm load back", 4.0, &probe!(x4!("vmovapd [{p}], ymm1\nvmovapd ymm1, [{p}]\n"))),
+            (
+                "vextractf64x4 store, ymm load back",
+                4.0,
+                &probe!(x4!("vextractf64x4 [{p}], zmm1, 1\nvmovapd ymm1, [{p}]\n")),
+            ),
+            (
+                "ymm store, vinsertf64x4 load back",
+                4.0,
+                &probe!(x4!("vmovapd [{p}], ymm1\nvinsertf64x4 zmm1, zmm1, [{p}], 1\n")),
+            ),
+            (
+                "vextractf64x4 to ymm, store, load back",
+                4.0,
+                &probe!(x4!("vextractf64x4 ymm2, zmm1, 1\nvmovapd [{p}], ymm2\nvmovapd ymm1, [{p}]\n")),
+            ),
+            (
+                "ymm store, load back, vinsertf64x4 register",
+                4.0,
+                &probe!(x4!("vmovapd [{p}], ymm1\nvmovapd ymm2, [{p}]\nvinsertf64x4 zmm1, zmm1, ymm2, 1\n")),
+            ),
+            ("vpermt2pd zmm", 8.0, &probe!(x8!("vpermt2pd zmm1, zmm2, zmm1\n"))),
+            ("vshufpd zmm", 8.0, &probe!(x8!("vshufpd zmm1, zmm1, zmm1, 0x55\n"))),
+            ("vmovddup zmm", 8.0, &probe!(x8!("vmovddup zmm1, zmm1\n"))),
+            ("vpermilpd zmm, immediate", 8.0, &probe!(x8!("vpermilpd zmm1, zmm1, 0x55\n"))),
+        ];
+        println!("{:<44} {:>8}", "latency of one link of a dependent chain", "cycles");
+        for (name, links, f) in chains {
+            println!("{name:<44} {:>8.2}", time(f) / ns_per_cycle / links);
         }
     }
 }
