@@ -6,7 +6,8 @@ Usage: python scripts/servo_success.py [--scenarios a4-sheet,shoe-sole,panda-she
 Prints one markdown table (the tables in README.md and docs/simulation.md are its output). A run
 succeeds when its final max servo error is within the scenario's bound (a4-sheet 1 mm, shoe-sole
 10 mm, panda-sheet 2 mm, a4-sheet-mujoco 2 mm, card-gravity-mujoco 5 mm, others the scenario's
-tolerance_mm). Seeds 100-139 were not used to tune
+tolerance_mm). "distinct paths" counts the different servo-error trajectories among a row's runs: 1 means
+every seed drove the sheet the same way, so the row repeats one experiment. Seeds 100-139 were not used to tune
 anything. Each run is one `simulate` call in a pool of worker processes (a run depends only on its
 scenario, overrides and seed, so the worker count does not change the numbers).
 """
@@ -42,6 +43,7 @@ class Outcome:
     bound_mm: float
     loop_ms: float
     message: str
+    path: tuple[float, ...]  # max_servo_error_mm per iteration
 
 
 def run_one(job: Job) -> Outcome:
@@ -57,7 +59,15 @@ def run_one(job: Job) -> Outcome:
     flagged = bool(getattr(r, "desired_doubtful", False))
     bound = BOUNDS_MM.get(job.scenario, s.tolerance_mm)
     return Outcome(
-        job, r.final_max_servo_error_mm, r.iterations, r.converged, flagged, bound, r.loop_ms_median, r.message
+        job,
+        r.final_max_servo_error_mm,
+        r.iterations,
+        r.converged,
+        flagged,
+        bound,
+        r.loop_ms_median,
+        r.message,
+        tuple(r.max_servo_error_mm),
     )
 
 
@@ -69,9 +79,9 @@ def _seeds(text: str) -> list[int]:
 def table(outcomes: list[Outcome]) -> str:
     """The markdown table: one row per (scenario, σ)."""
     rows = [
-        "| scenario | perception | σ px | method | runs | success (≤ bound) | bound mm | median final mm "
-        "| p90 final mm | median iterations | desired flagged | failed seeds |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | perception | σ px | method | runs | distinct paths | success (≤ bound) | bound mm "
+        "| median final mm | p90 final mm | median iterations | desired flagged | failed seeds |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted({(o.job.scenario, o.job.sigma, o.job.method) for o in outcomes}, key=str)
     for sc, sigma, method in keys:
@@ -82,7 +92,7 @@ def table(outcomes: list[Outcome]) -> str:
         failed = (",".join(bad[:6]) + (f" (+{len(bad) - 6})" if len(bad) > 6 else "")) or "-"
         rows.append(
             f"| {sc} | {group[0].job.perception} | {'default' if sigma is None else f'{sigma:g}'} "
-            f"| {method or 'default'} | {len(group)} "
+            f"| {method or 'default'} | {len(group)} | {len({o.path for o in group})} "
             f"| {len(ok)}/{len(group)} ({100 * len(ok) / len(group):.0f} %) | {group[0].bound_mm:g} "
             f"| {np.median(final):.3f} | {np.percentile(final, 90):.3f} "
             f"| {np.median([o.iterations for o in group]):.0f} | {sum(o.desired_flagged for o in group)} | {failed} |"
