@@ -135,7 +135,10 @@ class ShapeTracker:
             deeper shapes, while a weak one lets pixel noise crumple the sheet.
         loss: when a result is declared ``lost`` (default: the frozen tuned thresholds).
         refine: parameters of the maximum-likelihood refinement (:class:`RefineParams`)
-            that :meth:`initialize` runs by default and :meth:`track` on request.
+            that :meth:`initialize` and :meth:`track` run on request (``refine=True``; off by
+            default). They are checked here; the refiner itself is built on the first call that
+            refines (on a 250,000-particle template that takes about 1.5 s, which a tracker that
+            never refines does not pay).
     """
 
     def __init__(
@@ -206,7 +209,8 @@ class ShapeTracker:
         Starts from the maximum-depth shape (each visible particle as deep as
         the template's distances allow), then iterates Algorithm 1 with
         ``init_max_iters`` and ``init_eps``; with ``refine`` (off by default: on the
-        Kinect sequence it raised the mean error from 3.48 to 3.65 mm and it costs ~20x the time) the
+        Kinect sequence it raises the mean error from 3.48 to 3.69 mm, and it costs about 8x the
+        time: 4.3 against 0.5 ms per frame) the
         maximum-likelihood refinement follows (when it does not converge, the
         Particle-SfT shape is kept: see :meth:`initialize_result`). Needs at
         least 3 visible or known particles that are not on one line of sight.
