@@ -152,10 +152,11 @@ fn refiner<'a>(
     (scale, params): (PixelScale, RefineParams),
     stop: StopCheck<'_>,
 ) -> Result<&'a mut Refiner, pbd_core::Error> {
-    if slot.is_none() {
-        *slot = Some(Refiner::new_with_stop(template, scale, params, stop)?);
-    }
-    Ok(slot.as_mut().expect("just built"))
+    let refiner = match slot.take() {
+        Some(built) => built,
+        None => Refiner::new_with_stop(template, scale, params, stop)?,
+    };
+    Ok(slot.insert(refiner))
 }
 
 impl TrackerCore {
