@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import kinect_path_or_skip
-from shapeservo import InputError, RefineParams, ShapeTracker, evaluation
+from shapeservo import InputError, RefineParams, ShapeTracker, Template, evaluation
 from shapeservo import synthetic as syn
 
 MM = 1e-3
@@ -57,6 +57,26 @@ def test_1px_noise_worst_of_10_seeds_within_2_4mm(sheet, camera, curvature: floa
     errors = [_scratch_error(sheet, camera, truth, sigma_px=1.0, seed=s) for s in SEEDS]
     assert max(errors) <= 2.4 * MM, [round(e / MM, 3) for e in errors]
     assert np.mean(errors) <= 1.8 * MM, [round(e / MM, 3) for e in errors]
+
+
+def test_a_400_particle_sheet_converges_and_improves_on_particle_sft(camera) -> None:
+    # 20 x 20 sheet, 1 px, seeds 100-102, 1/r = +-5 /m: measured 29-195 LM steps (limit 200), refined 0.85-1.88 mm
+    # against Particle-SfT's 4.15-4.90 mm, except +5 /m seed 101, whose start is 25.3 mm off and refines to 22.9.
+    # Before the steps fell back to the positive semi-definite part of H where H did not factorise, 4 of 6 such
+    # fits (seeds 0-2) ran into the step limit and kept the Particle-SfT shape.
+    sheet = Template.grid(20, 20, 0.297, 0.210, bending=1.0)
+    refined, pbd = [], []
+    for curvature in (5.0, -5.0):
+        truth = syn.cylinder_bend(sheet.rest, curvature)
+        for seed in (100, 101, 102):
+            px = _pixels(camera, truth, sigma_px=1.0, seed=seed)
+            tracker = ShapeTracker(sheet, camera)
+            result = tracker.initialize_result(px, np.arange(sheet.n), refine=True)
+            assert result.refinement is not None and result.refinement.converged, (curvature, seed)
+            refined.append(syn.rmse(result.shape, truth))
+            pbd.append(syn.rmse(tracker.initialize(px, np.arange(sheet.n), refine=False), truth))
+    assert all(r < p for r, p in zip(refined, pbd, strict=True)), (refined, pbd)
+    assert sorted(refined)[-2] <= 2.0 * MM, [round(e / MM, 3) for e in refined]
 
 
 @pytest.mark.parametrize("curvature", [5.0, -5.0])

@@ -64,7 +64,7 @@
 //! H_ij = u uᵀ + (e_ij / |d|) (I - u uᵀ)  (± on the blocks of i and j),  d = x_i - x_j, u = d/|d|, e_ij = |d| - c_ij,
 //! ```
 //!
-//! D = diag(H) (floored), J the 2 x 3 / 1 x 6 Jacobians. H_ij is the exact
+//! D = diag(H⁺) (floored; H⁺ below), J the 2 x 3 / 1 x 6 Jacobians. H_ij is the exact
 //! Hessian of the edge term, not its Gauss-Newton part u uᵀ: where the sheet
 //! faces the camera a depth change alters the edge lengths only to second
 //! order, so along the lines of sight the term e_ij/|d| (I - u uᵀ) is most of
@@ -72,9 +72,18 @@
 //! the A4 test sheet). The prior enters H through μ² SᵀS ⊗ I₃ (S the
 //! stencils Ā (K_i - K_j)), the Hessian of the unprojected term, which bounds
 //! the projected one's (n nᵀ ≼ I): its gradient is exact, its model
-//! conservative, and H keeps one constant pattern. H is indefinite where edges are compressed; a
-//! factorisation that fails is then a rejected step (λ grows). The c_ij are
-//! updated after each accepted step and held within it. H is sparse (a 3 x 3
+//! conservative, and H keeps one constant pattern. H is indefinite where edges
+//! are compressed (e_ij < 0), as they are all over a crumpled Particle-SfT start: where H + λD does not
+//! factorise, the step is taken on H⁺, H with the compressed edges' negative term
+//! dropped (their Gauss-Newton model κ² u uᵀ), which is positive semi-definite, so
+//! the step exists at any λ > 0 and a failed factorisation no longer costs a
+//! rejected step and a λ grown by orders of magnitude. (Rejecting such steps, as
+//! before, took 2-7 failures and ~20 steps to bring λ back on 400- and
+//! 900-particle sheets, which then crawled: 187 steps on average at 400
+//! particles, the 200-step limit at 900 (seeds 0-2, 1/r = ±5 /m, 1 px); now
+//! 60 and 105. Taking every step on H⁺ instead slows the 9 x 10 sheet's noisy
+//! fits by ~30 %.) The c_ij are updated after each accepted step and held
+//! within it. H is sparse (a 3 x 3
 //! block per particle and per mesh edge); it is factorised by the `faer`
 //! crate's sparse supernodal Cholesky (LLᵀ) with an ordering computed once per set of
 //! unknowns (AMD, or the template's own numbering where its envelope is within
@@ -82,13 +91,14 @@
 //! only the numeric factorisation is redone per iteration into
 //! pre-allocated storage: the loop does not allocate. A step is accepted when
 //! it lowers E and keeps every visible particle in front of the camera;
-//! λ starts at 1 and follows Nielsen's rule (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν,
-//! ν ← 2ν on failure, ϱ the ratio of actual to predicted decrease).
+//! λ starts at 10⁻³, is floored at 10⁻¹² and follows Nielsen's rule
+//! (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν, ν ← 2ν on failure, ϱ the
+//! ratio of actual to predicted decrease).
 //!
 //! **Stopping rule.** Converged when the predicted decrease of the Gauss-Newton
 //! model, ½ δᵀ(λDδ - g), or the actual decrease of an accepted step falls
 //! below `tolerance · E`. Not converged when `max_iters` steps are tried first,
-//! when no step lowers E for λ up to 10¹⁶, or when a factorisation fails: then
+//! when no step lowers E for λ up to 10¹⁶, or when neither model factorises: then
 //! the input shape is kept and the reason reported ([`NotConverged`]), so the
 //! result is never worse than its input.
 //!

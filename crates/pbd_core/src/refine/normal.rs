@@ -13,6 +13,15 @@ use super::stencil::Stencil;
 use crate::error::{Error, Result};
 use crate::template::Vec3;
 
+/// Which part of H a block is added to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Part {
+    /// The positive semi-definite part (`Normal::hessian`).
+    Definite,
+    /// The compressed edges' negative curvature (`Normal::compressed`).
+    Compressed,
+}
+
 /// The sparse normal matrix H (upper triangle, CSC) over the free particles,
 /// its symbolic Cholesky factorisation and every buffer of the loop.
 pub(super) struct Normal {
@@ -27,7 +36,10 @@ pub(super) struct Normal {
     pub(super) symbolic: SymbolicCholesky<usize>,
     /// LᵀL of the bending term (unit weight), in the layout of `hessian`.
     pub(super) bending: Vec<f64>,
+    /// The positive semi-definite part of H (every term but the compressed edges' negative curvature).
     pub(super) hessian: Vec<f64>,
+    /// The compressed edges' negative curvature κ² e/|d| (I - u uᵀ), e < 0, in the layout of `hessian`.
+    pub(super) compressed: Vec<f64>,
     pub(super) damped: Vec<f64>,
     pub(super) factor: Vec<f64>,
     pub(super) gradient: Vec<f64>,
@@ -111,6 +123,7 @@ impl Normal {
             factor: vec![0.0; symbolic.len_val()],
             symbolic,
             hessian: vec![0.0; nnz],
+            compressed: vec![0.0; nnz],
             damped: vec![0.0; nnz],
             gradient: vec![0.0; dim],
             step: vec![0.0; dim],
@@ -145,22 +158,30 @@ impl Normal {
         }
     }
 
-    /// Adds a 3 x 3 block at (row block, column block) = (b, b) (upper part only).
-    pub(super) fn add_diagonal(&mut self, b: usize, m: &Matrix3<f64>) {
+    /// Adds a 3 x 3 block at (row block, column block) = (b, b) (upper part only) of `part`.
+    pub(super) fn add_diagonal(&mut self, part: Part, b: usize, m: &Matrix3<f64>) {
+        let values = match part {
+            Part::Definite => &mut self.hessian,
+            Part::Compressed => &mut self.compressed,
+        };
         for c in 0..3 {
             let start = self.col_ptr[3 * b + c] + 3 * self.upper_count[b];
             for r in 0..=c {
-                self.hessian[start + r] += m[(r, c)];
+                values[start + r] += m[(r, c)];
             }
         }
     }
 
-    /// Adds a 3 x 3 block at the edge's off-diagonal position (rows of the lower block).
-    pub(super) fn add_off_diagonal(&mut self, column_block: usize, slot: usize, m: &Matrix3<f64>) {
+    /// Adds a 3 x 3 block at the edge's off-diagonal position (rows of the lower block) of `part`.
+    pub(super) fn add_off_diagonal(&mut self, part: Part, column_block: usize, slot: usize, m: &Matrix3<f64>) {
+        let values = match part {
+            Part::Definite => &mut self.hessian,
+            Part::Compressed => &mut self.compressed,
+        };
         for c in 0..3 {
             let start = self.col_ptr[3 * column_block + c] + 3 * slot;
             for r in 0..3 {
-                self.hessian[start + r] += m[(r, c)];
+                values[start + r] += m[(r, c)];
             }
         }
     }

@@ -6,19 +6,23 @@ use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side, Spec};
 use nalgebra::{Matrix2x3, Matrix3};
 
-use super::normal::Normal;
+use super::normal::{Normal, Part};
 use super::problem::Problem;
 use super::{NotConverged, RefineParams};
 use crate::template::Vec3;
 
 /// λ beyond which no descent step exists in floating point.
 const MAX_DAMPING: f64 = 1e16;
-/// λ of the first step, relative to D = diag(H): the Particle-SfT start is far
-/// from the fit in the metric of the stiff edge terms (its cost is 50-100 x the
-/// final one) and H is indefinite there, so small λ only fails to factorise
-/// (1 instead of 1e-4: 13 % fewer steps, measured over noise seeds 100-109 at
-/// 1/r = ±5 /m; the fits it converges to are the same).
-const INITIAL_DAMPING: f64 = 1.0;
+/// λ of the first step, relative to D (the diagonal of H's positive
+/// semi-definite part). Chosen by the steps taken over 1 px noise seeds 0-9 on
+/// the 9 x 10 sheet (1/r = ±5 /m), its noise-free bends (±5, ±12 /m) and seeds
+/// 0-2 on 20 x 20 and 30 x 30 sheets (±5 /m): 1e-3 took 1,560 steps in all
+/// and converged on all 12 large sheets, 1e-2 1,579 (11), 1e-4 1,635 (11),
+/// 1 1,656, 1e-1 1,678 (12 each); the 9 x 10 fits are the same.
+const INITIAL_DAMPING: f64 = 1e-3;
+/// Floor of λ: below it the step is Gauss-Newton's to rounding, and a λ that
+/// went on shrinking would take tens of rejected steps to grow back.
+const MIN_DAMPING: f64 = 1e-12;
 /// Floor of the Marquardt scaling D, relative to the mean diagonal of H.
 const DIAGONAL_FLOOR: f64 = 1e-9;
 
@@ -42,9 +46,11 @@ impl Solver<'_> {
         let mut result = Some(NotConverged::IterationLimit);
         while self.problem.iterations < params.max_iters {
             self.problem.iterations += 1;
-            // H is indefinite where edges are compressed (see `linearise`): a failed
-            // factorisation is a rejected step.
-            let Some(predicted) = self.solve(lambda) else {
+            // H is indefinite where edges are compressed (see `linearise`): where it does
+            // not factorise, the step is taken on its positive semi-definite part (the
+            // Gauss-Newton model of the compressed edges), and only a failure of both is a
+            // rejected step.
+            let Some(predicted) = self.solve(lambda, true).or_else(|| self.solve(lambda, false)) else {
                 lambda *= nu;
                 nu *= 2.0;
                 if lambda > MAX_DAMPING {
@@ -65,7 +71,7 @@ impl Solver<'_> {
                 x.copy_from_slice(&trial);
                 self.problem.update_lengths(&x);
                 cost = self.problem.cost(&x);
-                lambda *= (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+                lambda = (lambda * (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0)).max(MIN_DAMPING);
                 nu = 2.0;
                 if decrease <= params.tolerance * cost {
                     result = None;
@@ -95,6 +101,7 @@ impl Solver<'_> {
         for (h, b) in normal.hessian.iter_mut().zip(&normal.bending) {
             *h = mu2 * b;
         }
+        normal.compressed.fill(0.0);
         normal.gradient.fill(0.0);
         for (k, s) in problem.stencils.iter().enumerate() {
             let r = problem.stencil_residual(k, x) * mu2;
@@ -115,7 +122,7 @@ impl Solver<'_> {
             let (inv_z, inv_z2) = (1.0 / p.z, 1.0 / (p.z * p.z));
             let projection = Matrix2x3::new(inv_z, 0.0, -p.x * inv_z2, 0.0, inv_z, -p.y * inv_z2);
             let j = problem.w * projection;
-            normal.add_diagonal(b, &(j.transpose() * j * weight));
+            normal.add_diagonal(Part::Definite, b, &(j.transpose() * j * weight));
             normal.add_gradient(b, &(j.transpose() * r * weight));
         }
         let kappa2 = problem.kappa * problem.kappa;
@@ -130,20 +137,32 @@ impl Solver<'_> {
             // Gauss-Newton drops the second term, but along lines of sight it is
             // most of the curvature (a depth change alters lengths only to second
             // order where the sheet faces the camera); without it LM crawls.
+            // A compressed edge's second term is negative: it goes to `compressed`,
+            // so that `hessian` stays positive semi-definite.
             let stretch = (length - l) / length;
-            let outer = (unit * unit.transpose() * (1.0 - stretch) + Matrix3::identity() * stretch) * kappa2;
+            let along = unit * unit.transpose();
+            let across = (Matrix3::identity() - along) * (stretch * kappa2);
+            let (definite, negative) =
+                if stretch >= 0.0 { (along * kappa2 + across, None) } else { (along * kappa2, Some(across)) };
             let pull = unit * (kappa2 * (length - l));
             let (bi, bj) = (normal.block[i], normal.block[j]);
+            for (part, m) in [(Part::Definite, Some(definite)), (Part::Compressed, negative)] {
+                let Some(m) = m else { continue };
+                if bi != usize::MAX {
+                    normal.add_diagonal(part, bi, &m);
+                }
+                if bj != usize::MAX {
+                    normal.add_diagonal(part, bj, &m);
+                }
+                if bi != usize::MAX && bj != usize::MAX {
+                    normal.add_off_diagonal(part, bi.max(bj), normal.edge_slot[e], &-m);
+                }
+            }
             if bi != usize::MAX {
-                normal.add_diagonal(bi, &outer);
                 normal.add_gradient(bi, &pull);
             }
             if bj != usize::MAX {
-                normal.add_diagonal(bj, &outer);
                 normal.add_gradient(bj, &-pull);
-            }
-            if bi != usize::MAX && bj != usize::MAX {
-                normal.add_off_diagonal(bi.max(bj), normal.edge_slot[e], &-outer);
             }
         }
         let dim = normal.gradient.len();
@@ -153,11 +172,18 @@ impl Solver<'_> {
         }
     }
 
-    /// Solves (H + λD) δ = -g; returns the predicted decrease ½ δᵀ(λDδ - g),
-    /// or None when the factorisation fails.
-    pub(super) fn solve(&mut self, lambda: f64) -> Option<f64> {
+    /// Solves (H + λD) δ = -g, H the exact Hessian model (`exact`) or its
+    /// positive semi-definite part; returns the predicted decrease of that model,
+    /// ½ δᵀ(λDδ - g), or None when the factorisation fails.
+    pub(super) fn solve(&mut self, lambda: f64, exact: bool) -> Option<f64> {
         let normal = &mut self.normal;
-        normal.damped.copy_from_slice(&normal.hessian);
+        if exact {
+            for ((d, h), c) in normal.damped.iter_mut().zip(&normal.hessian).zip(&normal.compressed) {
+                *d = h + c;
+            }
+        } else {
+            normal.damped.copy_from_slice(&normal.hessian);
+        }
         for j in 0..normal.gradient.len() {
             let index = normal.diagonal_index(j);
             normal.damped[index] += lambda * normal.scaling[j];
