@@ -18,7 +18,7 @@ const MAX_DAMPING: f64 = 1e16;
 /// the 9 x 10 sheet (1/r = ±5 /m), its noise-free bends (±5, ±12 /m) and seeds
 /// 0-2 on 20 x 20 and 30 x 30 sheets (±5 /m): 1e-3 took 1,560 steps in all
 /// and converged on all 12 large sheets, 1e-2 1,579 (11), 1e-4 1,635 (11),
-/// 1 1,656, 1e-1 1,678 (12 each); the 9 x 10 fits are the same.
+/// 1 1,656, 1e-1 1,678 (12 each); mean 9 x 10 errors within 0.015 mm of each other.
 const INITIAL_DAMPING: f64 = 1e-3;
 /// Floor of λ: below it the step is Gauss-Newton's to rounding, and a λ that
 /// went on shrinking would take tens of rejected steps to grow back.
