@@ -1,10 +1,12 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
-    python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
+    python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5] [--warm]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
 every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
+``--warm`` times a tracking frame instead: the tracker is initialised from the noise-free pixels
+(a good start, as in tracking), then one ``track`` of the noisy pixels with and without refinement.
 """
 
 from __future__ import annotations
@@ -38,6 +40,25 @@ def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     return f"{sheet.n:>7}  PBD {cells[0]}  |  PBD + refinement {cells[1]}"
 
 
+def bench_warm(rows: int, cols: int, curvature: float) -> str:
+    sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
+    camera = syn.default_camera()
+    truth = syn.cylinder_bend(sheet.rest, curvature)
+    ids = np.arange(sheet.n)
+    pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
+    cells = []
+    for refine in (False, True):
+        tracker = ss.ShapeTracker(sheet, camera)
+        tracker.initialize(camera.project(truth), ids, refine=False)
+        start = time.perf_counter()
+        result = tracker.track(pixels, ids, refine=refine)
+        elapsed = (time.perf_counter() - start) * 1e3
+        ref = result.refinement
+        note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
+        cells.append(f"{elapsed:9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
+    return f"{sheet.n:>7}  track {cells[0]}  |  track + refinement {cells[1]}"
+
+
 def _sizes(text: str) -> list[tuple[int, int]]:
     try:
         pairs = [tuple(int(v) for v in item.lower().split("x")) for item in text.split(",")]
@@ -54,8 +75,14 @@ def main() -> None:
     parser.add_argument("--big", action="store_true", help="also the 10,000-particle sheet")
     parser.add_argument("--sizes", type=_sizes, help="grids ROWSxCOLS,... instead of 9x10 (and 100x100 with --big)")
     parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
+    parser.add_argument("--warm", action="store_true", help="one tracking frame from a noise-free start (one repeat)")
     args = parser.parse_args()
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
+    if args.warm:
+        print("particles  one tracking frame from the noise-free shape (time, RMSE)")
+        for rows, cols in sizes:
+            print(bench_warm(rows, cols, args.curvature), flush=True)
+        return
     print("particles  from scratch (median time, RMSE)")
     for rows, cols in sizes:
         print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2), args.curvature))
