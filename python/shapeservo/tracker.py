@@ -38,7 +38,8 @@ class RefineParams:
             at the two ends of each mesh edge, along the surface normal. It vanishes on planes
             and cylinders, so unlike a bending energy it does not pull a bent sheet toward
             flat; 0 turns it off, leaving the maximum-likelihood fit (default 0.07, chosen
-            on synthetic seeds 0-9 and the Kinect sequence).
+            on synthetic seeds 0-9 and the Kinect sequence). Its differences are weighted by
+            the sheet's area over 80, so one b means the same prior at every resolution.
         loss: robust loss of the reprojection errors: "cauchy", "huber" or "squared".
         scale_px: the robust loss's scale c in pixels (unused by "squared").
         tolerance: relative decrease of the objective below which the fit has converged.

@@ -7,7 +7,7 @@
 //! particle that is not known,
 //!
 //! ```text
-//! E(x) = ½ Σ_{i visible} ρ(|r_i(x)|²) + ½ Σ_{ij ∈ A} κ² (|x_i - x_j| - c_ij)² + ½ Σ_{ij ∈ A'} μ² (n_ijᵀ Ā (K_i - K_j))²
+//! E(x) = ½ Σ_{i visible} ρ(|r_i(x)|²) + ½ Σ_{ij ∈ A} κ² (|x_i - x_j| - c_ij)² + ½ Σ_{ij ∈ A'} μ² (n_ijᵀ A₀ (K_i - K_j))²
 //! r_i(x) = W (π(x_i) - m_i),   π(x) = (x/z, y/z),   W = [[f_x, s], [0, f_y]]
 //! ```
 //!
@@ -16,9 +16,17 @@
 //! interior). K_i = (L x)_i / A_i is the cotangent Laplacian of the flattened
 //! rest mesh over the Voronoi area A_i = ¼ Σ_j w_ij l_ij², which is the
 //! mean-curvature normal 2 H_i n_i to first order on any triangulation (and
-//! vanishes on a plane); Ā is the mean A_i, n_ij the unit normal at the edge
-//! (the area-weighted triangle normals of its two ends), taken at the last
-//! accepted shape and held within a step like c_ij. Why this prior for paper:
+//! vanishes on a plane); n_ij is the unit normal at the edge (the
+//! area-weighted triangle normals of its two ends), taken at the last
+//! accepted shape and held within a step like c_ij. A₀ = Ā n / 80 (Ā the mean
+//! A_i, n the particles) is the Voronoi area of the same sheet sampled at 80
+//! particles, so that the sum is the same continuum energy whatever the
+//! template's resolution: each term is (A₀ h ∂K)² for spacing h and there are
+//! ~1/h² of them, so with A₀ = Ā (as before) the prior fell as h⁴ and let fine
+//! templates crumple under noise (1 px, 1/r = +5 /m, from a noise-free start:
+//! 2.75 mm at 2,025 particles and 11.4 mm at 10,000, now 0.27 and 0.20 mm;
+//! `python benches/bench_refine.py --warm`). On the 10 x 8 sheet, where b was
+//! chosen, A₀ = Ā. Why this prior for paper:
 //! a sheet is developable and resists bending, so a hand-held one takes smooth
 //! shapes whose curvature changes slowly. The term vanishes on any plane and,
 //! to second order in the turn of the normal along an edge, on any cylinder
@@ -30,7 +38,9 @@
 //! 10 noise draws at 1 px drops below the Cramér-Rao bound of an unbiased fit
 //! (below). It still biases shapes whose curvature changes fast: on the
 //! Kinect paper sequence, whose template is noisy, b ≥ 0.1 makes the fit
-//! worse (b = 0.1: 3.79 mm, b = 0.3: 3.91 against 3.69 at b = 0).
+//! worse (b = 0.1: 3.79 mm, b = 0.3: 3.91 against 3.69 at b = 0, measured
+//! with A₀ = Ā; its 90 particles now give the prior (90/80)² = 1.27 x that
+//! weight: 3.690 mm).
 //!
 //! r_i is the reprojection error in pixels (m_i the undistorted normalised
 //! image point of the match, W the upper 2 x 2 of K), so with ρ(s) = s the
@@ -70,7 +80,7 @@
 //! order, so along the lines of sight the term e_ij/|d| (I - u uᵀ) is most of
 //! the curvature, and without it LM crawled (and stopped short: 0.6 mm off on
 //! the A4 test sheet). The prior enters H through μ² SᵀS ⊗ I₃ (S the
-//! stencils Ā (K_i - K_j)), the Hessian of the unprojected term, which bounds
+//! stencils A₀ (K_i - K_j)), the Hessian of the unprojected term, which bounds
 //! the projected one's (n nᵀ ≼ I): its gradient is exact, its model
 //! conservative, and H keeps one constant pattern. H is indefinite where edges
 //! are compressed (e_ij < 0), as they are all over a crumpled Particle-SfT start: where H + λD does not

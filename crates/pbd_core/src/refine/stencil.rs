@@ -4,6 +4,18 @@ use std::collections::HashMap;
 
 use crate::template::{project_on_best_fit_plane, Template, Vec3};
 
+/// The particle count at which the prior's area unit A₀ equals the mean
+/// Voronoi area Ā: the 10 x 8 A4 sheet, on which (with the Kinect sequence)
+/// the prior's weight b was chosen. A₀ = Ā n / 80 is about the sheet's area
+/// over 80 at any resolution, so the prior sums to the same continuum energy
+/// on every template of a sheet; with A₀ = Ā its sum fell as h⁴ (h the
+/// spacing) and it held fine templates less and less (module docs of
+/// `refine`). 90 (the Kinect template's count) was tried too, on the data b
+/// was chosen on: Kinect 3.694 mm with 90, 3.690 with 80; 1 px seeds 0-9 of
+/// the 10 x 8 sheet, worst at 1/r = +5 / -5 /m, 1.876 / 1.893 with 90,
+/// 1.877 / 1.808 with 80 (= A₀ = Ā there).
+pub(super) const REFERENCE_PARTICLES: f64 = 80.0;
+
 /// One linear combination Σ_m c_m x_m of particle positions that compares the
 /// mean-curvature normals of the two ends of a mesh edge.
 #[derive(Debug, Clone)]
@@ -70,19 +82,22 @@ fn merge(terms: impl Iterator<Item = (usize, f64)>) -> Terms {
 }
 
 impl Stencil {
-    /// One stencil per mesh edge whose ends are interior: Ā (K_i - K_j) with
+    /// One stencil per mesh edge whose ends are interior: A₀ (K_i - K_j) with
     /// K_i = (L x)_i / A_i (2 H_i n_i to first order on any triangulation) and
-    /// Ā the mean Voronoi area (see the module docs of `refine`).
+    /// A₀ = Ā n / [`REFERENCE_PARTICLES`], Ā the mean Voronoi area, n the
+    /// particles (see the module docs of `refine`).
     pub(super) fn variation(template: &Template) -> Vec<Self> {
         let rows = laplacian(template);
         let areas: Vec<f64> = rows.iter().flatten().map(|(_, a)| *a).collect();
         let mean = areas.iter().sum::<f64>() / areas.len().max(1) as f64;
+        // The area unit A₀: the Voronoi area of the same sheet sampled at REFERENCE_PARTICLES.
+        let unit = mean * template.len() as f64 / REFERENCE_PARTICLES;
         template
             .edges_a()
             .iter()
             .filter_map(|&[i, j]| {
                 let ((ri, ai), (rj, aj)) = (rows[i].as_ref()?, rows[j].as_ref()?);
-                let (si, sj) = (mean / ai, -mean / aj);
+                let (si, sj) = (unit / ai, -unit / aj);
                 let terms = merge(ri.iter().map(|&(m, c)| (m, c * si)).chain(rj.iter().map(|&(m, c)| (m, c * sj))));
                 Some(Self { terms, ends: [i, j] })
             })
@@ -103,6 +118,21 @@ impl Stencil {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_prior_sums_to_the_same_energy_at_every_resolution() {
+        // z = c x³: a sheet whose curvature changes along x (6 c x). Σ |A₀ (K_i - K_j)|² over
+        // the edges should not depend on the spacing: 1.03 x from 80 to 1,073 particles (with A₀ = Ā,
+        // whose sum falls as h⁴: 0.006 x).
+        let energy = |rows: usize, cols: usize| {
+            let template = Template::grid(rows, cols, 0.297, 0.210, 1.0).unwrap();
+            let bent: Vec<Vec3> = template.rest().iter().map(|p| Vec3::new(p.x, p.y, 20.0 * p.x.powi(3))).collect();
+            Stencil::variation(&template).iter().map(|s| s.apply(&bent).norm_squared()).sum::<f64>()
+        };
+        let (coarse, fine) = (energy(8, 10), energy(29, 37));
+        assert!(coarse > 0.0);
+        assert!((fine / coarse - 1.0).abs() < 0.3, "coarse {coarse:e}, fine {fine:e}");
+    }
 
     #[test]
     fn the_variation_vanishes_on_a_plane_and_is_normal_free_on_a_cylinder() {
