@@ -104,6 +104,10 @@
 //! λ starts at 10⁻³, is floored at 10⁻¹² and follows Nielsen's rule
 //! (λ ← λ·max(⅓, 1 - (2ϱ - 1)³) on success, λ ← λν, ν ← 2ν on failure, ϱ the
 //! ratio of actual to predicted decrease).
+//! Where ϱ > 1.5 (E falls much more than the model says: the model is stiffer
+//! along δ than E, as H⁺ and the prior's bound are), the step is stretched to
+//! the minimum of the parabola through E(x), its slope gᵀδ and E(x + δ), up to
+//! 64 δ, and the longer step is kept if it lowers E further.
 //!
 //! **Stopping rule.** Converged when the predicted decrease of the Gauss-Newton
 //! model, ½ δᵀ(λDδ - g), or the actual decrease of an accepted step falls

@@ -23,6 +23,16 @@ const INITIAL_DAMPING: f64 = 1e-3;
 /// Floor of λ: below it the step is Gauss-Newton's to rounding, and a λ that
 /// went on shrinking would take tens of rejected steps to grow back.
 const MIN_DAMPING: f64 = 1e-12;
+/// Gain (actual over predicted decrease) above which the step is stretched along
+/// its direction: the model is then much stiffer along δ than E is. On the
+/// 10,000-particle sheet from a coarse-to-fine start (`bench_refine.py --coarse 9
+/// --sizes 100x100`) λ sits at its floor with gains of 1.92 step after step (E's
+/// curvature along δ ~1/12 of the model's: H⁺ and the prior's conservative
+/// model), and the fit took 127 steps; stretching took 42 with 1.5 (72 with 1.2,
+/// chosen there), and 1-6 % fewer steps on the 9 x 10 selection cases.
+const LONG_STEP_GAIN: f64 = 1.5;
+/// Largest stretch of a step.
+const MAX_STEP_STRETCH: f64 = 64.0;
 /// Floor of the Marquardt scaling D, relative to the mean diagonal of H.
 const DIAGONAL_FLOOR: f64 = 1e-9;
 
@@ -41,6 +51,7 @@ impl Solver<'_> {
         let mut x = std::mem::take(&mut self.normal.trial);
         x.copy_from_slice(shape);
         let mut trial = shape.to_vec();
+        let mut longer = shape.to_vec();
         let (mut cost, mut lambda, mut nu): (f64, f64, f64) = (self.problem.cost_before, INITIAL_DAMPING, 2.0);
         self.linearise(&x);
         let mut result = Some(NotConverged::IterationLimit);
@@ -63,9 +74,19 @@ impl Solver<'_> {
                 result = None;
                 break;
             }
-            self.apply_step(&x, &mut trial);
-            let trial_cost = self.problem.cost(&trial);
+            self.apply_step(&x, &mut trial, 1.0);
+            let mut trial_cost = self.problem.cost(&trial);
             let gain = (cost - trial_cost) / predicted;
+            if trial_cost < cost && gain > LONG_STEP_GAIN {
+                if let Some(alpha) = self.longer_step(cost, trial_cost) {
+                    self.apply_step(&x, &mut longer, alpha);
+                    let longer_cost = self.problem.cost(&longer);
+                    if longer_cost < trial_cost {
+                        std::mem::swap(&mut trial, &mut longer);
+                        trial_cost = longer_cost;
+                    }
+                }
+            }
             if trial_cost < cost {
                 let decrease = cost - trial_cost;
                 x.copy_from_slice(&trial);
@@ -216,9 +237,22 @@ impl Solver<'_> {
         predicted.is_finite().then_some(predicted)
     }
 
-    pub(super) fn apply_step(&self, x: &[Vec3], trial: &mut [Vec3]) {
+    /// `trial` = `x` + `alpha` δ on the free particles.
+    pub(super) fn apply_step(&self, x: &[Vec3], trial: &mut [Vec3], alpha: f64) {
         for ((t, p), &b) in trial.iter_mut().zip(x).zip(&self.normal.block) {
-            *t = if b == usize::MAX { *p } else { p + Vec3::from_column_slice(&self.normal.step[3 * b..3 * b + 3]) };
+            *t = if b == usize::MAX {
+                *p
+            } else {
+                p + Vec3::from_column_slice(&self.normal.step[3 * b..3 * b + 3]) * alpha
+            };
         }
+    }
+
+    /// The minimiser α > 1 of the parabola through E(x) (slope gᵀδ) and E(x + δ) = `trial_cost`
+    /// along the step δ, capped at [`MAX_STEP_STRETCH`]; None when it is not beyond 1.
+    fn longer_step(&self, cost: f64, trial_cost: f64) -> Option<f64> {
+        let slope: f64 = self.normal.gradient.iter().zip(&self.normal.step).map(|(g, d)| g * d).sum();
+        let curvature = 2.0 * (trial_cost - cost - slope);
+        (slope < 0.0 && curvature > 0.0).then(|| (-slope / curvature).min(MAX_STEP_STRETCH)).filter(|&a| a > 1.0)
     }
 }
