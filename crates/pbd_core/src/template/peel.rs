@@ -9,6 +9,12 @@ use crate::tracker::StopCheck;
 
 /// Boundary edges longer than this many median edge lengths are peeled off.
 const SLIVER_EDGE_RATIO: f64 = 2.5;
+/// Border triangles whose area is below this many squared median edge lengths
+/// are peeled off too: Delaunay joins collinear border points (a sparse or
+/// irregular sampling of a straight edge) with zero-area triangles, whose
+/// cotangent weights are infinite (a farthest-point subset of a grid's rest
+/// shape got 3 of them, and its refinement stalled at the step limit).
+const DEGENERATE_AREA_RATIO: f64 = 1e-6;
 
 /// Removes the long thin triangles a Delaunay triangulation puts along a
 /// concave or sparse border (they join particles that are far apart along
@@ -52,6 +58,8 @@ struct Peel {
     edge_of: Vec<usize>,
     edges: Incidence,
     long: Vec<bool>,
+    /// Triangles of (nearly) zero area ([`DEGENERATE_AREA_RATIO`]).
+    degenerate: Vec<bool>,
     vertices: Incidence,
 }
 
@@ -97,6 +105,13 @@ impl Peel {
         let mut sorted = lengths.clone();
         let median = *sorted.select_nth_unstable_by(lengths.len() / 2, f64::total_cmp).1;
         let long = lengths.iter().map(|&l| l > SLIVER_EDGE_RATIO * median).collect();
+        let degenerate = triangles
+            .iter()
+            .map(|t| {
+                let area = 0.5 * (rest[t[1]] - rest[t[0]]).cross(&(rest[t[2]] - rest[t[0]])).norm();
+                area <= DEGENERATE_AREA_RATIO * median * median
+            })
+            .collect();
         let vertices = vertex_incidence(rest.len(), &triangles);
         let n = triangles.len();
         let mut peel = Self {
@@ -109,6 +124,7 @@ impl Peel {
             edge_of,
             edges,
             long,
+            degenerate,
             vertices,
         };
         for t in 0..n {
@@ -119,8 +135,9 @@ impl Peel {
     }
 
     fn is_sliver(&self, t: usize) -> bool {
-        let on_long_border = (0..3).map(|c| self.edge_of[3 * t + c]).any(|e| self.edges.alive[e] == 1 && self.long[e]);
-        on_long_border && self.triangles[t].iter().all(|&v| self.vertices.alive[v] > 1)
+        let border = (0..3).map(|c| self.edge_of[3 * t + c]).filter(|&e| self.edges.alive[e] == 1);
+        let peel = if self.degenerate[t] { border.count() > 0 } else { border.into_iter().any(|e| self.long[e]) };
+        peel && self.triangles[t].iter().all(|&v| self.vertices.alive[v] > 1)
     }
 
     fn recheck(&mut self, t: usize) {
@@ -192,7 +209,7 @@ mod tests {
 
     use rand::{rngs::StdRng, seq::SliceRandom, Rng, SeedableRng};
 
-    use super::{peel_hull_slivers, triangle_edges, Vec3, SLIVER_EDGE_RATIO};
+    use super::{peel_hull_slivers, triangle_edges, Vec3, DEGENERATE_AREA_RATIO, SLIVER_EDGE_RATIO};
     use crate::template::unique_edges;
     use crate::tracker::NEVER_STOP;
 
@@ -202,6 +219,8 @@ mod tests {
         let mut lengths: Vec<f64> = unique_edges(&triangles, NEVER_STOP).unwrap().into_iter().map(length).collect();
         lengths.sort_by(f64::total_cmp);
         let limit = SLIVER_EDGE_RATIO * lengths[lengths.len() / 2];
+        let tiny = DEGENERATE_AREA_RATIO * lengths[lengths.len() / 2].powi(2);
+        let area = |t: &[usize; 3]| 0.5 * (rest[t[1]] - rest[t[0]]).cross(&(rest[t[2]] - rest[t[0]])).norm();
         loop {
             let mut uses: HashMap<[usize; 2], usize> = HashMap::new();
             let mut per_vertex = vec![0usize; rest.len()];
@@ -214,8 +233,13 @@ mod tests {
                 }
             }
             let is_sliver = |t: &[usize; 3]| {
-                triangle_edges(t).into_iter().any(|e| uses[&e] == 1 && length(e) > limit)
-                    && t.iter().all(|&v| per_vertex[v] > 1)
+                let on_border = |e: &[usize; 2]| uses[e] == 1;
+                let peel = if area(t) <= tiny {
+                    triangle_edges(t).iter().any(on_border)
+                } else {
+                    triangle_edges(t).into_iter().any(|e| on_border(&e) && length(e) > limit)
+                };
+                peel && t.iter().all(|&v| per_vertex[v] > 1)
             };
             let Some(k) = triangles.iter().position(is_sliver) else { return triangles };
             triangles.swap_remove(k);
@@ -246,7 +270,35 @@ mod tests {
             .flat_map(|i| (0..36).map(move |j| [f64::from(i), f64::from(j)]))
             .filter(|_| rng.random_bool(0.3))
             .collect();
-        vec![("square", square), ("ring", ring), ("l_grid", l_grid), ("lattice", lattice)]
+        vec![("square", square), ("ring", ring), ("l_grid", l_grid), ("lattice", lattice), ("edges", straight_edges())]
+    }
+
+    /// Random points in a unit square and an irregular sampling of its straight edges (as a
+    /// farthest-point subset of a grid has), turned by 0.3 rad so that rounding leaves the border
+    /// points a hair off their lines (as the projection on the best-fit plane does): Delaunay
+    /// then joins them with zero-area triangles.
+    fn straight_edges() -> Vec<[f64; 2]> {
+        let mut rng = StdRng::seed_from_u64(5);
+        let mut points: Vec<[f64; 2]> = (0..60).map(|_| [rng.random(), rng.random()]).collect();
+        for _ in 0..12 {
+            let t: f64 = rng.random();
+            points.extend([[t, 0.0], [t, 1.0], [0.0, t], [1.0, t]]);
+        }
+        let (sin, cos) = 0.3_f64.sin_cos();
+        points.iter().map(|&[x, y]| [cos * x - sin * y, sin * x + cos * y]).collect()
+    }
+
+    #[test]
+    fn collinear_border_points_keep_no_zero_area_triangle() {
+        let (rest, triangles) = delaunay(&straight_edges());
+        let area = |t: &[usize; 3]| 0.5 * (rest[t[1]] - rest[t[0]]).cross(&(rest[t[2]] - rest[t[0]])).norm();
+        let flat = |tris: &[[usize; 3]]| tris.iter().filter(|t| area(t) <= 1e-12).count();
+        assert!(flat(&triangles) > 0, "the case has zero-area triangles to peel");
+        let peeled = peel_hull_slivers(&rest, triangles, NEVER_STOP).unwrap();
+        assert_eq!(flat(&peeled), 0);
+        let mut used = vec![false; rest.len()];
+        peeled.iter().flatten().for_each(|&v| used[v] = true);
+        assert!(used.iter().all(|&u| u), "every particle keeps a triangle");
     }
 
     #[test]
