@@ -1,17 +1,15 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
     python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
-                                   [--warm] [--coarse 4]
+                                   [--warm]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
 every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
 ``--warm`` times a tracking frame instead: the tracker is initialised from the noise-free pixels
 (a good start, as in tracking), then one ``track`` of the noisy pixels with and without refinement.
-``--coarse STEP`` tries a coarse-to-fine start (a prototype, not in the package): every STEP-th row
-and column of the grid (and the last) as a coarse template, from scratch + refinement on their
-pixels, interpolated linearly over the coarse mesh (matplotlib.tri) to every particle, then one
-refinement of the full template from there (a ``track`` with one PBD iteration).
+Templates of more than ``shapeservo.coarse.COARSE_ABOVE`` particles refine from the package's
+coarse-to-fine start (``ShapeTracker.initialize_result``).
 """
 
 from __future__ import annotations
@@ -64,39 +62,6 @@ def bench_warm(rows: int, cols: int, curvature: float) -> str:
     return f"{sheet.n:>7}  track {cells[0]}  |  track + refinement {cells[1]}"
 
 
-def bench_coarse(rows: int, cols: int, curvature: float, step: int) -> str:
-    import matplotlib.tri as mtri
-
-    sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
-    camera = syn.default_camera()
-    truth = syn.cylinder_bend(sheet.rest, curvature)
-    ids = np.arange(sheet.n)
-    pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
-    rest = np.asarray(sheet.rest)
-    picked = [sorted({*range(0, count, step), count - 1}) for count in (rows, cols)]
-    sub = np.array([r * cols + c for r in picked[0] for c in picked[1]])
-    start = time.perf_counter()
-    coarse = ss.Template(rest[sub], bending=1.0)
-    coarse_fit = ss.ShapeTracker(coarse, camera).initialize_result(pixels[sub], np.arange(len(sub)), refine=True)
-    mesh = mtri.Triangulation(rest[sub, 0], rest[sub, 1], np.asarray(coarse.triangles))
-    shape = np.asarray(coarse_fit.shape)
-    guess = np.stack([mtri.LinearTriInterpolator(mesh, shape[:, k])(rest[:, 0], rest[:, 1]) for k in range(3)], 1)
-    middle = time.perf_counter()
-    tracker = ss.ShapeTracker(sheet, camera, max_iters=1)
-    tracker.reset(guess)
-    result = tracker.track(pixels, ids, refine=True)
-    end = time.perf_counter()
-    ref = result.refinement
-    assert ref is not None and coarse_fit.refinement is not None
-    return (
-        f"{sheet.n:>7}  coarse {len(sub)}: {(middle - start) * 1e3:6.1f} ms, "
-        f"{syn.rmse(shape, truth[sub]) * 1e3:.2f} mm, "
-        f"interpolated {syn.rmse(guess, truth) * 1e3:.2f} mm  |  refined {(end - middle) * 1e3:8.1f} ms, "
-        f"{syn.rmse(result.shape, truth) * 1e3:.2f} mm, {ref.iterations} LM steps, converged {ref.converged}  "
-        f"|  total {(end - start) * 1e3:.0f} ms"
-    )
-
-
 def _sizes(text: str) -> list[tuple[int, int]]:
     try:
         pairs = [tuple(int(v) for v in item.lower().split("x")) for item in text.split(",")]
@@ -114,18 +79,8 @@ def main() -> None:
     parser.add_argument("--sizes", type=_sizes, help="grids ROWSxCOLS,... instead of 9x10 (and 100x100 with --big)")
     parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
     parser.add_argument("--warm", action="store_true", help="one tracking frame from a noise-free start (one repeat)")
-    parser.add_argument(
-        "--coarse", type=int, metavar="STEP", help="a coarse-to-fine start from every STEP-th row/column"
-    )
     args = parser.parse_args()
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
-    if args.coarse is not None:
-        if args.coarse < 2:
-            parser.error(f"--coarse {args.coarse}: the step must be at least 2")
-        print("particles  coarse-to-fine start, then the refinement of every particle (one run)")
-        for rows, cols in sizes:
-            print(bench_coarse(rows, cols, args.curvature, args.coarse), flush=True)
-        return
     if args.warm:
         print("particles  one tracking frame from the noise-free shape (time, RMSE)")
         for rows, cols in sizes:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo import _core
+from shapeservo import _core, coarse
 from shapeservo._validate import (
     MAX_COUNT,
     FloatArray,
@@ -20,7 +20,7 @@ from shapeservo._validate import (
     real,
 )
 from shapeservo.camera import Camera
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, ShapeServoError
 from shapeservo.quality import FitQuality, LossThresholds, is_lost
 from shapeservo.template import Template
 
@@ -171,6 +171,18 @@ class ShapeTracker:
         if loss is not None and not isinstance(loss, LossThresholds):
             raise InputError(f"loss must be a shapeservo.quality.LossThresholds, got {type(loss).__name__}")
         self.loss = loss or LossThresholds()
+        # what a coarse template's tracker takes from this one (coarse-to-fine starts, see initialize)
+        self._settings = {
+            "max_iters": max_iters,
+            "solver_iters": solver_iters,
+            "eps": eps,
+            "damping": damping,
+            "init_max_iters": init_max_iters,
+            "init_eps": init_eps,
+            "init_bending": init_bending,
+            "loss": self.loss,
+            "refine": rp,
+        }
         self._core = _core.TrackerCore(
             template._core,
             max_iters=integer("max_iters", max_iters, 1, MAX_COUNT),
@@ -210,8 +222,8 @@ class ShapeTracker:
         Starts from the maximum-depth shape (each visible particle as deep as
         the template's distances allow), then iterates Algorithm 1 with
         ``init_max_iters`` and ``init_eps``; with ``refine`` (off by default: on the
-        Kinect sequence it raises the mean error from 3.48 to 3.69 mm, and it costs about 8x the
-        time: 4.3 against 0.5 ms per frame) the
+        Kinect sequence it raises the mean error from 3.48 to 3.69 mm, and it costs about 5x the
+        time: 2.5 against 0.5 ms per frame) the
         maximum-likelihood refinement follows (when it does not converge, the
         Particle-SfT shape is kept: see :meth:`initialize_result`). Needs at
         least 3 visible or known particles that are not on one line of sight.
@@ -227,10 +239,57 @@ class ShapeTracker:
         known_points: ArrayLike | None = None,
         refine: bool = False,
     ) -> TrackResult:
-        """As :meth:`initialize`, returning the iterations, residual and refinement too."""
+        """As :meth:`initialize`, returning the iterations, residual and refinement too.
+
+        With ``refine`` on a template of more than :data:`~shapeservo.coarse.COARSE_ABOVE`
+        particles the refinement starts from a coarse-to-fine shape (:mod:`shapeservo.coarse`):
+        a subset of the particles fitted from scratch as a template of its own, interpolated to
+        every particle. Should that fail (the subset sees too little, or a refinement does not
+        converge), the usual Particle-SfT start is refined instead. ``iterations`` and
+        ``residual`` are then the subset's Particle-SfT iterations.
+        """
         args = self._inputs(pixels, ids, known_ids, known_points)
-        raw = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps, refine=_flag("refine", refine))
+        refine = _flag("refine", refine)
+        if refine and self.template.n > coarse.COARSE_ABOVE:
+            result = self._coarse_to_fine(*args)
+            if result is not None:
+                return result
+        raw = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps, refine=refine)
         return self._result(raw, len(args[2]))
+
+    def _coarse_to_fine(self, vis: IntArray, rays: FloatArray, kid: IntArray, kpt: FloatArray) -> TrackResult | None:
+        """From scratch on a subset of the particles, interpolated, then the refinement of all; None
+        when the subset's fit or the full refinement does not converge (the caller starts as usual)."""
+        rest = self.template.rest
+        flat = coarse.flatten(rest)
+        pick = coarse.farthest_points(flat, coarse.COARSE_PARTICLES, np.unique(kid))
+        local = np.full(self.template.n, -1, dtype=np.int64)
+        local[pick] = np.arange(len(pick))
+        seen, held = local[vis] >= 0, local[kid] >= 0
+        sub = Template(rest[pick], bending=self.template.bending)
+        tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
+        try:
+            first = tracker._core.infer(
+                local[vis[seen]],
+                rays[seen],
+                local[kid[held]],
+                kpt[held],
+                max_iters=self.init_max_iters,
+                eps=self.init_eps,
+                refine=True,
+            )
+        except ShapeServoError:  # e.g. fewer than 3 of the subset seen: the full template may still do
+            return None
+        if first[-1] is None or not first[-1][0]:  # the subset's refinement did not converge
+            return None
+        where = coarse.barycentric_weights(flat, flat[pick], sub.triangles)
+        start = coarse.interpolate(np.asarray(first[0]), sub.triangles, where)
+        start[kid] = kpt
+        self._core.reset(start)
+        shape, _, _, _, _, q, refined = self._core.track(vis, rays, kid, kpt, refine=True, iterate=False)
+        if refined is None or not refined[0]:
+            return None
+        return self._result((shape, first[1], first[2], first[3], first[4], q, refined), len(kid))
 
     def track(
         self,

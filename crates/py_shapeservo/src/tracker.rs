@@ -70,9 +70,10 @@ impl TrackerCore {
     }
 
     /// One frame of Algorithm 1, warm-started from the stored shape, then
-    /// optionally the maximum-likelihood refinement.
+    /// optionally the maximum-likelihood refinement; with `iterate = false`
+    /// the refinement alone, from the stored shape (0 iterations reported).
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (ids, rays, known_ids, known_points, *, refine = false))]
+    #[pyo3(signature = (ids, rays, known_ids, known_points, *, refine = false, iterate = true))]
     fn track<'py>(
         slf: &Bound<'py, Self>,
         ids: PyReadonlyArray1<'_, i64>,
@@ -80,6 +81,7 @@ impl TrackerCore {
         known_ids: PyReadonlyArray1<'_, i64>,
         known_points: PyReadonlyArray2<'_, f64>,
         refine: bool,
+        iterate: bool,
     ) -> PyResult<Outcome<'py>> {
         let py = slf.py();
         let mut this = slf.try_borrow_mut().map_err(|_| busy("tracker"))?;
@@ -87,7 +89,11 @@ impl TrackerCore {
         let this = &mut *this;
         let (tracker, slot, template, setup) = (&mut this.inner, &mut this.refiner, this.template.get(), this.refine);
         let out = run_stoppable(py, |stop| {
-            let out = tracker.track_with_stop(&obs, &known, stop)?;
+            let out = if iterate {
+                tracker.track_with_stop(&obs, &known, stop)?
+            } else {
+                TrackOutcome { iterations: 0, residual_m: 0.0, converged: true, flipped: false }
+            };
             let refined = if refine {
                 let refiner = refiner(slot, &template.inner, setup, stop)?;
                 Some(refine_tracked(tracker, refiner, &obs, &known)?)
