@@ -71,3 +71,16 @@ def test_bad_input_on_a_large_template_is_refused_as_before(camera) -> None:
     sheet = Template.grid(30, 30, 0.297, 0.210)
     with pytest.raises(InputError, match="ids"):
         ShapeTracker(sheet, camera).initialize_result(np.zeros((2, 2)), np.array([0, 900]), refine=True)
+
+
+def test_a_subset_that_sees_too_little_falls_back_to_the_full_start(camera, monkeypatch) -> None:
+    sheet = Template.grid(30, 30, 0.297, 0.210)
+    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    pick = coarse.farthest_points(coarse.flatten(sheet.rest), coarse.COARSE_PARTICLES, np.array([], dtype=np.int64))
+    vis = np.setdiff1d(np.arange(sheet.n), pick)[::7]  # none of the subset seen: its fit is refused
+    px = syn.observe(camera, truth, vis, sigma_px=1.0, rng=np.random.default_rng(3))
+    via = ShapeTracker(sheet, camera).initialize_result(px, vis, refine=True)
+    monkeypatch.setattr(coarse, "COARSE_ABOVE", 10**9)
+    full = ShapeTracker(sheet, camera).initialize_result(px, vis, refine=True)
+    assert via.refinement is not None and full.refinement is not None
+    assert np.array_equal(via.shape, full.shape) and via.iterations == full.iterations

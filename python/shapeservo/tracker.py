@@ -20,7 +20,7 @@ from shapeservo._validate import (
     real,
 )
 from shapeservo.camera import Camera
-from shapeservo.errors import InputError, ShapeServoError
+from shapeservo.errors import InputError
 from shapeservo.quality import FitQuality, LossThresholds, is_lost
 from shapeservo.template import Template
 
@@ -266,9 +266,9 @@ class ShapeTracker:
         local = np.full(self.template.n, -1, dtype=np.int64)
         local[pick] = np.arange(len(pick))
         seen, held = local[vis] >= 0, local[kid] >= 0
-        sub = Template(rest[pick], bending=self.template.bending)
-        tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
-        try:
+        try:  # bad input for the subset (fewer than 3 of it seen, a degenerate mesh) may suit the full template
+            sub = Template(rest[pick], bending=self.template.bending)
+            tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
             first = tracker._core.infer(
                 local[vis[seen]],
                 rays[seen],
@@ -278,7 +278,7 @@ class ShapeTracker:
                 eps=self.init_eps,
                 refine=True,
             )
-        except ShapeServoError:  # e.g. fewer than 3 of the subset seen: the full template may still do
+        except InputError:
             return None
         if first[-1] is None or not first[-1][0]:  # the subset's refinement did not converge
             return None
