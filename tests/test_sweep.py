@@ -12,6 +12,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections import deque
+from concurrent.futures import Future
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -263,6 +266,34 @@ def faulty_run(spec: RunSpec) -> RunOutput:
     if spec.seed == 3:
         raise ValueError("a bug in the loop")
     return simulate_run(spec)
+
+
+class _BreakingPool:
+    """A stand-in executor: the first run's worker dies (its future fails with BrokenProcessPool) and
+    every later submission is refused, as a real pool does once it knows it is broken."""
+
+    def __init__(self) -> None:
+        self.submitted: list[int] = []
+
+    def submit(self, fn: Any, spec: RunSpec, *args: Any) -> Future[Any]:
+        if self.submitted:
+            raise BrokenProcessPool("a child process terminated abruptly")
+        self.submitted.append(spec.seed)
+        future: Future[Any] = Future()
+        future.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+        return future
+
+
+def test_a_pool_that_refuses_a_submission_sends_the_run_back_to_the_queue() -> None:
+    # CI once failed test_crash_and_timeout_... with BrokenProcessPool raised by submit(): a worker had died
+    # between two waits, and the next submission was refused instead of the break being handled.
+    specs = deque(plan("a4-sheet", seeds="0-2", sets=["iterations=10"])[1])
+    suspects: deque[RunSpec] = deque()
+    fake = _BreakingPool()
+    records = list(ProcessPool(2)._drain(fake, specs, suspects))  # type: ignore[arg-type]
+    assert records == [] and fake.submitted == [0]
+    assert [s.seed for s in suspects] == [0], "the run in flight is re-run alone"
+    assert [s.seed for s in specs] == [1, 2], "the refused run and the rest wait, in order"
 
 
 def test_crash_and_timeout_are_recorded_and_the_sweep_goes_on(tmp_path) -> None:

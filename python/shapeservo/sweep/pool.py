@@ -86,7 +86,8 @@ class ProcessPool:
     the record and send another (about 10 ms a run, a tenth of an a4-sheet run). A run whose
     worker dies (``BrokenProcessPool``) is one of them: every run that was in flight is re-run
     alone in a fresh pool, and the one that breaks the pool while alone is recorded as ``crash``;
-    the others complete normally.
+    the others complete normally. A pool that broke since the last wait refuses the next
+    submission (``submit`` raises); that run goes back to the queue, never having run.
     """
 
     def __init__(
@@ -142,7 +143,14 @@ class ProcessPool:
                 alone = False
                 while todo and len(inflight) < 2 * self.workers:
                     spec = todo.popleft()
-                    inflight[pool.submit(execute, spec, self.timeout_s, self.run_fn)] = spec
+                    try:
+                        inflight[pool.submit(execute, spec, self.timeout_s, self.run_fn)] = spec
+                    except BrokenProcessPool:  # a run in flight killed its worker since the last wait
+                        if not inflight:  # nothing of ours broke it: the pool itself cannot start
+                            raise
+                        todo.appendleft(spec)  # never ran
+                        suspects.extend(inflight.values())
+                        return
             done, _ = wait(inflight, return_when=FIRST_COMPLETED)
             broken = False
             for fut in done:
