@@ -22,12 +22,17 @@ import shapeservo as ss
 from shapeservo import synthetic as syn
 
 
-def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
+def _scene(rows: int, cols: int, curvature: float) -> tuple[ss.Template, ss.Camera, np.ndarray, np.ndarray, np.ndarray]:
+    """The A4 grid rolled on the cylinder, the camera, the truth, every id and its 1 px pixels (seed 100)."""
     sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
     camera = syn.default_camera()
     truth = syn.cylinder_bend(sheet.rest, curvature)
     ids = np.arange(sheet.n)
-    pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
+    return sheet, camera, truth, ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
+
+
+def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
+    sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
         tracker = ss.ShapeTracker(sheet, camera)
@@ -44,11 +49,7 @@ def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
 
 
 def bench_warm(rows: int, cols: int, curvature: float) -> str:
-    sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
-    camera = syn.default_camera()
-    truth = syn.cylinder_bend(sheet.rest, curvature)
-    ids = np.arange(sheet.n)
-    pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
+    sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
         tracker = ss.ShapeTracker(sheet, camera)

@@ -171,6 +171,7 @@ class ShapeTracker:
         if loss is not None and not isinstance(loss, LossThresholds):
             raise InputError(f"loss must be a shapeservo.quality.LossThresholds, got {type(loss).__name__}")
         self.loss = loss or LossThresholds()
+        self._coarse: tuple[tuple[int, ...], IntArray, ShapeTracker, tuple[IntArray, FloatArray]] | None = None
         # what a coarse template's tracker takes from this one (coarse-to-fine starts, see initialize)
         self._settings = {
             "max_iters": max_iters,
@@ -257,18 +258,27 @@ class ShapeTracker:
         raw = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps, refine=refine)
         return self._result(raw, len(args[2]))
 
+    def _coarse_stage(self, known: IntArray) -> tuple[IntArray, ShapeTracker, tuple[IntArray, FloatArray]]:
+        """The subset for these known particles, its tracker and every particle's place in its mesh,
+        built once per set of known particles (the last one is kept)."""
+        key = tuple(known.tolist())
+        if self._coarse is None or self._coarse[0] != key:
+            rest = self.template.rest
+            flat = coarse.flatten(rest)
+            pick = coarse.farthest_points(flat, coarse.COARSE_PARTICLES, known)
+            sub = Template(rest[pick], bending=self.template.bending)
+            tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
+            self._coarse = (key, pick, tracker, coarse.barycentric_weights(flat, flat[pick], sub.triangles))
+        return self._coarse[1:]
+
     def _coarse_to_fine(self, vis: IntArray, rays: FloatArray, kid: IntArray, kpt: FloatArray) -> TrackResult | None:
         """From scratch on a subset of the particles, interpolated, then the refinement of all; None
         when the subset's fit or the full refinement does not converge (the caller starts as usual)."""
-        rest = self.template.rest
-        flat = coarse.flatten(rest)
-        pick = coarse.farthest_points(flat, coarse.COARSE_PARTICLES, np.unique(kid))
-        local = np.full(self.template.n, -1, dtype=np.int64)
-        local[pick] = np.arange(len(pick))
-        seen, held = local[vis] >= 0, local[kid] >= 0
         try:  # bad input for the subset (fewer than 3 of it seen, a degenerate mesh) may suit the full template
-            sub = Template(rest[pick], bending=self.template.bending)
-            tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
+            pick, tracker, where = self._coarse_stage(np.unique(kid))
+            local = np.full(self.template.n, -1, dtype=np.int64)
+            local[pick] = np.arange(len(pick))
+            seen, held = local[vis] >= 0, local[kid] >= 0
             first = tracker._core.infer(
                 local[vis[seen]],
                 rays[seen],
@@ -282,8 +292,7 @@ class ShapeTracker:
             return None
         if first[-1] is None or not first[-1][0]:  # the subset's refinement did not converge
             return None
-        where = coarse.barycentric_weights(flat, flat[pick], sub.triangles)
-        start = coarse.interpolate(np.asarray(first[0]), sub.triangles, where)
+        start = coarse.interpolate(np.asarray(first[0]), tracker.template.triangles, where)
         start[kid] = kpt
         self._core.reset(start)
         shape, _, _, _, _, q, refined = self._core.track(vis, rays, kid, kpt, refine=True, iterate=False)

@@ -186,6 +186,20 @@ impl Normal {
         }
     }
 
+    /// Adds the blocks of mesh edge `e` between blocks `bi` and `bj` (`usize::MAX`: known):
+    /// `m` on both diagonals, `-m` off the diagonal, into `part`.
+    pub(super) fn add_edge(&mut self, part: Part, e: usize, [bi, bj]: [usize; 2], m: &Matrix3<f64>) {
+        if bi != usize::MAX {
+            self.add_diagonal(part, bi, m);
+        }
+        if bj != usize::MAX {
+            self.add_diagonal(part, bj, m);
+        }
+        if bi != usize::MAX && bj != usize::MAX {
+            self.add_off_diagonal(part, bi.max(bj), self.edge_slot[e], &-m);
+        }
+    }
+
     pub(super) fn add_gradient(&mut self, b: usize, g: &Vec3) {
         for (k, v) in g.iter().enumerate() {
             self.gradient[3 * b + k] += v;

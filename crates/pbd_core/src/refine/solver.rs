@@ -163,21 +163,13 @@ impl Solver<'_> {
             let stretch = (length - l) / length;
             let along = unit * unit.transpose();
             let across = (Matrix3::identity() - along) * (stretch * kappa2);
-            let (definite, negative) =
-                if stretch >= 0.0 { (along * kappa2 + across, None) } else { (along * kappa2, Some(across)) };
             let pull = unit * (kappa2 * (length - l));
             let (bi, bj) = (normal.block[i], normal.block[j]);
-            for (part, m) in [(Part::Definite, Some(definite)), (Part::Compressed, negative)] {
-                let Some(m) = m else { continue };
-                if bi != usize::MAX {
-                    normal.add_diagonal(part, bi, &m);
-                }
-                if bj != usize::MAX {
-                    normal.add_diagonal(part, bj, &m);
-                }
-                if bi != usize::MAX && bj != usize::MAX {
-                    normal.add_off_diagonal(part, bi.max(bj), normal.edge_slot[e], &-m);
-                }
+            if stretch >= 0.0 {
+                normal.add_edge(Part::Definite, e, [bi, bj], &(along * kappa2 + across));
+            } else {
+                normal.add_edge(Part::Definite, e, [bi, bj], &(along * kappa2));
+                normal.add_edge(Part::Compressed, e, [bi, bj], &across);
             }
             if bi != usize::MAX {
                 normal.add_gradient(bi, &pull);
