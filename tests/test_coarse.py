@@ -67,6 +67,21 @@ def test_an_occluded_sheet_with_known_corners(camera) -> None:
     assert np.allclose(result.shape[known], truth[known], atol=1e-12), "known particles stay where they are"
 
 
+def test_wrong_matches_stay_out_of_a_large_template_s_refinement(camera) -> None:
+    # 30 x 30 sheet, 1 px, 5 % random matches (45), seed 101: the full refinement after the coarse
+    # start leaves out what the screen flags, as from scratch: measured 0.50 mm (0.47 clean) in 0.16 s.
+    # With them kept it ran 200 steps without converging and kept a 7.4 mm start.
+    sheet = Template.grid(30, 30, 0.297, 0.210)
+    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    rng = np.random.default_rng(101)
+    px = syn.observe(camera, truth, np.arange(sheet.n), sigma_px=1.0, rng=rng)
+    dirty = syn.with_random_matches(px, fraction=0.05, size=(640, 480), rng=rng)
+    result = ShapeTracker(sheet, camera).initialize_result(dirty, np.arange(sheet.n), refine=True)
+    assert result.refinement is not None and result.refinement.converged
+    assert result.refinement.screened_out >= 40
+    assert syn.rmse(result.shape, truth) <= 0.7 * MM, syn.rmse(result.shape, truth)
+
+
 def test_bad_input_on_a_large_template_is_refused_as_before(camera) -> None:
     sheet = Template.grid(30, 30, 0.297, 0.210)
     with pytest.raises(InputError, match="ids"):

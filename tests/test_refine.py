@@ -124,6 +124,27 @@ def test_wrong_matches_are_screened_out_of_the_start(sheet, camera) -> None:
     assert residuals[-4] > 20.0 and residuals[-5] < 5.0
 
 
+def test_a_wrong_match_at_a_corner_does_not_fold_it(sheet, camera) -> None:
+    # Seed 206 (not used to choose anything) puts one of its 4 random matches on corner 9, 54 px from
+    # its true pixel. Kept in the refinement under the robust loss, it folded the corner 31 mm toward
+    # it (the prior does not reach corners, and a fold keeps the edge lengths): 3.58 mm RMS against
+    # 0.96 clean. Left out, as the screen flags it: 1.09 mm, the corner within 3.2 mm.
+    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    clean, dirty = (_pixels(camera, truth, sigma_px=1.0, seed=206, outliers=f) for f in (0.0, 0.05))
+    wrong = np.flatnonzero(np.any(dirty != clean, axis=1))
+    assert 9 in wrong and len(wrong) == 4
+    tracker = ShapeTracker(sheet, camera)
+    reference = tracker.initialize_result(clean, np.arange(sheet.n), refine=True)
+    result = tracker.initialize_result(dirty, np.arange(sheet.n), refine=True)
+    assert result.refinement is not None and result.refinement.converged
+    assert result.refinement.screened_out == 4
+    assert np.linalg.norm(result.shape[9] - truth[9]) <= 5 * MM
+    assert syn.rmse(result.shape, truth) <= 1.3 * syn.rmse(reference.shape, truth)
+    # the residuals cover every match, the wrong ones missing by tens of pixels
+    assert len(result.refinement.residuals_px) == sheet.n
+    assert np.all(result.refinement.residuals_px[wrong] > 20.0)
+
+
 def test_kinect_mean_rmse_with_refinement_within_3_8mm() -> None:
     # issue 12's bar is 3.0 mm, not met: 3.69 mm with refinement, 3.48 mm without (with
     # pixel_origin=1, the convention of the file's MATLAB source: 3.38 and 3.13 mm)

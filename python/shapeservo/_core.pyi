@@ -86,7 +86,15 @@ class TrackerCore:
         refine_tolerance: float,
     ) -> Self: ...
     def track(
-        self, ids: _I, rays: _F, known_ids: _I, known_points: _F, *, refine: bool = False, iterate: bool = True
+        self,
+        ids: _I,
+        rays: _F,
+        known_ids: _I,
+        known_points: _F,
+        *,
+        refine: bool = False,
+        iterate: bool = True,
+        screen: bool = False,
     ) -> _Outcome: ...
     def infer(
         self, ids: _I, rays: _F, known_ids: _I, known_points: _F, *, max_iters: int, eps: float, refine: bool

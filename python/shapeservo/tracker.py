@@ -62,12 +62,14 @@ class Refinement:
             otherwise the Particle-SfT shape was returned unchanged.
         reason: why it did not converge (None when it did).
         iterations: Levenberg-Marquardt steps tried.
-        cost_before, cost_after: the objective of the input and of the returned shape.
+        cost_before, cost_after: the objective of the input and of the returned shape
+            (over the matches the refinement used).
         residuals_px: reprojection error of each visible particle of the returned
             shape, pixels, in the order of the ids passed in.
         max_strain: largest relative length error of a mesh edge of the returned shape.
-        screened_out: matches left out of the from-scratch start as wrong (they still
-            enter the refinement, weighed by the robust loss); 0 in :meth:`ShapeTracker.track`.
+        screened_out: matches left out of the from-scratch start and of its refinement as
+            wrong (all of them enter the refinement where it does not converge without them;
+            ``residuals_px`` covers every match either way); 0 in :meth:`ShapeTracker.track`.
     """
 
     converged: bool
@@ -295,7 +297,7 @@ class ShapeTracker:
         start = coarse.interpolate(np.asarray(first[0]), tracker.template.triangles, where)
         start[kid] = kpt
         self._core.reset(start)
-        shape, _, _, _, _, q, refined = self._core.track(vis, rays, kid, kpt, refine=True, iterate=False)
+        shape, _, _, _, _, q, refined = self._core.track(vis, rays, kid, kpt, refine=True, iterate=False, screen=True)
         if refined is None or not refined[0]:
             return None
         return self._result((shape, first[1], first[2], first[3], first[4], q, refined), len(kid))

@@ -1,7 +1,9 @@
 //! `TrackerCore`: Algorithm 1 and the from-scratch inference.
 
 use numpy::{PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use pbd_core::refine::{infer_refined, refine_tracked, PixelScale, RefineOutcome, RefineParams, Refiner};
+use pbd_core::refine::{
+    infer_refined, refine_screened, refine_tracked, PixelScale, RefineOutcome, RefineParams, Refiner,
+};
 use pbd_core::tracker::StopCheck;
 use pbd_core::{FitQuality, KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};
 use pyo3::prelude::*;
@@ -71,9 +73,11 @@ impl TrackerCore {
 
     /// One frame of Algorithm 1, warm-started from the stored shape, then
     /// optionally the maximum-likelihood refinement; with `iterate = false`
-    /// the refinement alone, from the stored shape (0 iterations reported).
+    /// the refinement alone, from the stored shape (0 iterations reported);
+    /// with `screen = true` the refinement leaves out the matches the screen
+    /// flags (`refine_screened`, as from scratch).
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (ids, rays, known_ids, known_points, *, refine = false, iterate = true))]
+    #[pyo3(signature = (ids, rays, known_ids, known_points, *, refine = false, iterate = true, screen = false))]
     fn track<'py>(
         slf: &Bound<'py, Self>,
         ids: PyReadonlyArray1<'_, i64>,
@@ -82,6 +86,7 @@ impl TrackerCore {
         known_points: PyReadonlyArray2<'_, f64>,
         refine: bool,
         iterate: bool,
+        screen: bool,
     ) -> PyResult<Outcome<'py>> {
         let py = slf.py();
         let mut this = slf.try_borrow_mut().map_err(|_| busy("tracker"))?;
@@ -96,7 +101,12 @@ impl TrackerCore {
             };
             let refined = if refine {
                 let refiner = refiner(slot, &template.inner, setup, stop)?;
-                Some(refine_tracked(tracker, refiner, &obs, &known)?)
+                Some(if screen {
+                    let inlier = refiner.screen_matches(&obs);
+                    refine_screened(tracker, refiner, &obs, &known, &inlier)?
+                } else {
+                    refine_tracked(tracker, refiner, &obs, &known)?
+                })
             } else {
                 None
             };

@@ -65,6 +65,10 @@
 //! c = [`RobustLoss::Cauchy`]'s scale in pixels) or Huber's
 //! (ρ(s) = s for s ≤ c², 2c√s - c² beyond), so that a wrong match pulls with
 //! a bounded (Huber) or vanishing (Cauchy) force instead of a linear one.
+//! From scratch ([`infer_refined`]) the matches that the [`Screen`] flags are
+//! moreover left out of the fit ([`refine_screened`]): a vanishing force is
+//! still a force where nothing resists it, and a sheet's corner (outside the
+//! prior's reach, free to fold at constant edge lengths) follows a wrong match.
 //!
 //! **Solver.** Levenberg-Marquardt on iteratively re-weighted Gauss-Newton
 //! normal equations: with weights w_i = ρ'(|r_i|²) at the current x,
@@ -175,6 +179,13 @@ pub struct Refiner {
 }
 
 impl Refiner {
+    /// One flag per match of `obs`: false where the [`Screen`] takes it for a wrong match.
+    pub fn screen_matches(&self, obs: &Observations) -> Vec<bool> {
+        let w = self.scale.matrix();
+        let pixels: Vec<Vector2<f64>> = obs.rays().iter().map(|l| w * Vector2::new(l.x / l.z, l.y / l.z)).collect();
+        self.screen.inliers(obs.ids(), &pixels)
+    }
+
     /// A refiner over the A-constraints (mesh edges) of the template.
     pub fn new(template: &Template, scale: PixelScale, params: RefineParams) -> Result<Self> {
         Self::new_with_stop(template, scale, params, NEVER_STOP)
@@ -273,8 +284,7 @@ fn check_determined(obs: &Observations, known: &KnownPoints) -> Result<()> {
 }
 /// From-scratch inference with refinement: the matches that the [`Screen`]
 /// flags are left out of the Particle-SfT start (when at least 3 visible or
-/// known particles remain), then every match enters the refinement, where
-/// the robust loss weighs them.
+/// known particles remain) and of its refinement ([`refine_screened`]).
 pub fn infer_refined(
     tracker: &mut Tracker,
     refiner: &mut Refiner,
@@ -284,18 +294,61 @@ pub fn infer_refined(
     stop: StopCheck<'_>,
 ) -> Result<(TrackOutcome, RefineOutcome)> {
     check_determined(obs, known)?;
-    let w = refiner.scale.matrix();
-    let pixels: Vec<Vector2<f64>> = obs.rays().iter().map(|l| w * Vector2::new(l.x / l.z, l.y / l.z)).collect();
-    let inlier = refiner.screen.inliers(obs.ids(), &pixels);
-    let screened_out = inlier.iter().filter(|&&keep| !keep).count();
-    let kept = || obs.ids().iter().zip(obs.rays()).zip(&inlier).filter(|(_, &keep)| keep).map(|(pair, _)| pair);
-    let subset =
-        Observations::new(kept().map(|(&i, _)| i).collect(), &kept().map(|(_, &l)| l).collect::<Vec<_>>(), refiner.n)?;
-    let start_obs = if screened_out > 0 && check_determined(&subset, known).is_ok() { &subset } else { obs };
-    let outcome = tracker.infer_from_scratch_with_stop(start_obs, known, params, stop)?;
-    let mut refined = refine_tracked(tracker, refiner, obs, known)?;
-    refined.screened_out = if std::ptr::eq(start_obs, obs) { 0 } else { screened_out };
+    let inlier = refiner.screen_matches(obs);
+    let subset = matches_where(obs, &inlier, refiner.n)?;
+    let screened = subset.len() < obs.len() && check_determined(&subset, known).is_ok();
+    let outcome = tracker.infer_from_scratch_with_stop(if screened { &subset } else { obs }, known, params, stop)?;
+    let refined = if screened {
+        refine_screened(tracker, refiner, obs, known, &inlier)?
+    } else {
+        refine_tracked(tracker, refiner, obs, known)?
+    };
     Ok((outcome, refined))
+}
+
+/// Refines the tracker's stored shape without the matches that `inlier` (one
+/// flag per match, as [`Refiner::screen_matches`] gives) marks as wrong. A
+/// wrong match kept in the fit, even weighed down by the robust loss, pulls on
+/// whatever the other terms do not hold: the corner of a sheet, which the
+/// curvature prior does not reach, folds toward it at no cost in the edge
+/// lengths (1 px noise and 5 % random matches on the A4 sheet, seed 206: the
+/// corner under a wrong match 31 mm off, the sheet 3.6 mm RMS against 1.0 mm
+/// without the wrong matches; `tests/test_refine.py`). Where every match is
+/// kept, too few would be left, or the refinement without the flagged ones
+/// does not converge, every match is refined as before ([`refine_tracked`];
+/// its steps are added to the first try's).
+///
+/// The returned residuals are those of every match of `obs`; `screened_out`
+/// counts the flagged matches (left out of the fit unless it fell back).
+pub fn refine_screened(
+    tracker: &mut Tracker,
+    refiner: &mut Refiner,
+    obs: &Observations,
+    known: &KnownPoints,
+    inlier: &[bool],
+) -> Result<RefineOutcome> {
+    let kept = matches_where(obs, inlier, refiner.n)?;
+    let flagged = obs.len() - kept.len();
+    if flagged == 0 || check_determined(&kept, known).is_err() {
+        return refine_tracked(tracker, refiner, obs, known);
+    }
+    let mut result = refine_tracked(tracker, refiner, &kept, known)?;
+    if result.converged() {
+        let shape = tracker.shape();
+        result.residuals_px = Problem::new(refiner, obs, shape).residuals_px(shape);
+    } else {
+        let steps = result.iterations;
+        result = refine_tracked(tracker, refiner, obs, known)?;
+        result.iterations += steps;
+    }
+    result.screened_out = flagged;
+    Ok(result)
+}
+
+/// The matches of `obs` whose flag in `keep` is set.
+fn matches_where(obs: &Observations, keep: &[bool], n: usize) -> Result<Observations> {
+    let kept = || obs.ids().iter().zip(obs.rays()).zip(keep).filter(|(_, &k)| k).map(|(pair, _)| pair);
+    Observations::new(kept().map(|(&i, _)| i).collect(), &kept().map(|(_, &l)| l).collect::<Vec<_>>(), n)
 }
 
 /// Refines the tracker's stored shape (the result of its last call) and

@@ -137,16 +137,18 @@ pub struct RefineOutcome {
     pub iterations: usize,
     /// None when the stopping rule was met; otherwise why the input was kept.
     pub failure: Option<NotConverged>,
-    /// E of the input shape.
+    /// E of the input shape (over the matches the refinement used).
     pub cost_before: f64,
-    /// E of the returned shape.
+    /// E of the returned shape (over the matches the refinement used).
     pub cost_after: f64,
     /// |r_i| of the returned shape, pixels, one per visible particle (in the
     /// order of [`Observations::ids`](crate::tracker::Observations::ids)).
     pub residuals_px: Vec<f64>,
     /// The largest |(|x_i - x_j| - l_ij)| / l_ij over the A-constraints of the returned shape.
     pub max_strain: f64,
-    /// Matches left out of the Particle-SfT start as wrong ([`Screen`](super::Screen); from-scratch inference only).
+    /// Matches flagged as wrong ([`Screen`](super::Screen); from-scratch inference and
+    /// [`refine_screened`](super::refine_screened) only), left out of the Particle-SfT
+    /// start and of the refinement (unless it did not converge without them).
     pub screened_out: usize,
 }
 
