@@ -296,6 +296,28 @@ def test_a_pool_that_refuses_a_submission_sends_the_run_back_to_the_queue() -> N
     assert [s.seed for s in specs] == [1, 2], "the refused run and the rest wait, in order"
 
 
+_HALF_SENT = r"""
+import multiprocessing, os, struct, time
+from concurrent.futures import ProcessPoolExecutor
+from shapeservo.sweep.pool import _terminate
+
+pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+pool.submit(int).result()  # the worker is up
+# half a record in the result pipe, as a worker terminated while it sends one leaves it
+os.write(pool._result_queue._writer.fileno(), struct.pack("!i", 1000) + b"x" * 10)
+time.sleep(0.3)  # the pool's manager thread now waits in recv for the other 990 bytes
+_terminate(pool)
+print("stopped")
+"""
+
+
+def test_a_worker_stopped_halfway_through_sending_a_record_does_not_hang_the_exit() -> None:
+    # Ctrl-C terminates the workers; one terminated mid-send left the driver hanging at exit
+    # (CI: test_sigint_halfway... timed out; 1 in 6-15 interrupted sweeps), as this does without the fix.
+    done = subprocess.run([sys.executable, "-c", _HALF_SENT], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0 and done.stdout.strip() == "stopped", done.stderr
+
+
 def test_crash_and_timeout_are_recorded_and_the_sweep_goes_on(tmp_path) -> None:
     out = tmp_path / "faulty"
     pool = ProcessPool(2, timeout_s=5.0, run_fn=faulty_run)  # a 10-iteration run takes ~0.2 s

@@ -169,14 +169,24 @@ class ProcessPool:
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
-    """Stops a pool now: pending runs cancelled, running workers terminated (SIGTERM) and joined."""
+    """Stops a pool now: pending runs cancelled, running workers terminated (SIGTERM) and joined.
+
+    A worker terminated while it sends a record leaves half a message in the result pipe, and the
+    pool's manager thread then waits in ``recv`` for the rest; the interpreter joins that thread at
+    exit, so the process hung after Ctrl-C (1 in 6-15 interrupted sweeps here). The driver never
+    writes to that pipe, so once the workers are gone its own write end is closed: the manager
+    thread reads end-of-file, marks the pool broken and ends."""
+    results = getattr(pool, "_result_queue", None)  # shutdown() drops it
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
-        return
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown() drops them
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.terminate()
-    for proc in procs:
-        proc.join(timeout=5)
+    else:
+        procs = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown() drops them
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=5)
+    writer = getattr(results, "_writer", None)
+    if writer is not None:
+        writer.close()
