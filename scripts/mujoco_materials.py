@@ -8,6 +8,7 @@ and the sag under gravity of an A4-sized sheet (8 x 8 particles) held level by 2
 the middles of its short edges, at the flat spacing (the sheet's lowest point below the patches).
 Table 2: a card strip (0.16 m x 0.04 m, clamped at one end, ν = 0) against Euler-Bernoulli,
 w L⁴ / (8 E I), on three meshes: the ratio is MuJoCo's discretisation of shell bending.
+The MuJoCo version is printed first: its shell bending changed in 4.2 (docs/simulation.md).
 """
 
 from __future__ import annotations
@@ -59,5 +60,8 @@ def cantilever_table() -> None:
 
 
 if __name__ == "__main__":
+    import mujoco
+
+    print(f"MuJoCo {mujoco.__version__}\n")
     materials_table()
     cantilever_table()
