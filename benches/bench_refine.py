@@ -1,13 +1,15 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
     python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
-                                   [--warm]
+                                   [--warm | --seeds 100-109]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
 every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
-``--warm`` times a tracking frame instead: the tracker is initialised from the noise-free pixels
-(a good start, as in tracking), then one ``track`` of the noisy pixels with and without refinement.
+``--seeds FIRST-LAST`` times from scratch + refinement on each of those noise seeds instead of
+seed 100 and prints the median over seeds and the slowest. ``--warm`` times a tracking frame
+instead: the tracker is initialised from the noise-free pixels (a good start, as in tracking),
+then one ``track`` of the noisy pixels with and without refinement.
 Templates of more than ``shapeservo.coarse.COARSE_ABOVE`` particles refine from the package's
 coarse-to-fine start (``ShapeTracker.initialize_result``).
 """
@@ -22,13 +24,15 @@ import shapeservo as ss
 from shapeservo import synthetic as syn
 
 
-def _scene(rows: int, cols: int, curvature: float) -> tuple[ss.Template, ss.Camera, np.ndarray, np.ndarray, np.ndarray]:
-    """The A4 grid rolled on the cylinder, the camera, the truth, every id and its 1 px pixels (seed 100)."""
+def _scene(
+    rows: int, cols: int, curvature: float, seed: int = 100
+) -> tuple[ss.Template, ss.Camera, np.ndarray, np.ndarray, np.ndarray]:
+    """The A4 grid rolled on the cylinder, the camera, the truth, every id and its 1 px pixels."""
     sheet = ss.Template.grid(rows, cols, 0.297, 0.210, bending=1.0)
     camera = syn.default_camera()
     truth = syn.cylinder_bend(sheet.rest, curvature)
     ids = np.arange(sheet.n)
-    return sheet, camera, truth, ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(100))
+    return sheet, camera, truth, ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(seed))
 
 
 def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
@@ -63,6 +67,35 @@ def bench_warm(rows: int, cols: int, curvature: float) -> str:
     return f"{sheet.n:>7}  track {cells[0]}  |  track + refinement {cells[1]}"
 
 
+def bench_seeds(rows: int, cols: int, repeats: int, curvature: float, seeds: range) -> str:
+    """From scratch with refinement on each noise seed: the median time of each, their median and the slowest."""
+    times, steps = [], []
+    for seed in seeds:
+        sheet, camera, _, ids, pixels = _scene(rows, cols, curvature, seed)
+        tracker, each = ss.ShapeTracker(sheet, camera), []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            result = tracker.initialize_result(pixels, ids, refine=True)
+            each.append((time.perf_counter() - start) * 1e3)
+        times.append(float(np.median(each)))
+        steps.append(result.refinement.iterations if result.refinement is not None else 0)
+    per_seed = " ".join(f"{t:.1f}" for t in times)
+    return (
+        f"{rows * cols:>7}  1/r {curvature:+g}: median {np.median(times):.1f} ms, slowest {max(times):.1f} ms "
+        f"(seeds {seeds.start}-{seeds.stop - 1}: {per_seed} ms; {sum(steps)} LM steps in all)"
+    )
+
+
+def _seed_range(text: str) -> range:
+    try:
+        lo, hi = (int(v) for v in text.split("-"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--seeds: {text!r} is not FIRST-LAST") from exc
+    if lo < 0 or hi < lo:
+        raise argparse.ArgumentTypeError(f"--seeds: {text!r} is not FIRST-LAST with 0 <= FIRST <= LAST")
+    return range(lo, hi + 1)
+
+
 def _sizes(text: str) -> list[tuple[int, int]]:
     try:
         pairs = [tuple(int(v) for v in item.lower().split("x")) for item in text.split(",")]
@@ -80,8 +113,14 @@ def main() -> None:
     parser.add_argument("--sizes", type=_sizes, help="grids ROWSxCOLS,... instead of 9x10 (and 100x100 with --big)")
     parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
     parser.add_argument("--warm", action="store_true", help="one tracking frame from a noise-free start (one repeat)")
+    parser.add_argument("--seeds", type=_seed_range, help="FIRST-LAST: from scratch on each noise seed instead of 100")
     args = parser.parse_args()
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
+    if args.seeds is not None:
+        print("particles  from scratch + refinement over noise seeds (each seed's median time)")
+        for rows, cols in sizes:
+            print(bench_seeds(rows, cols, args.repeats, args.curvature, args.seeds), flush=True)
+        return
     if args.warm:
         print("particles  one tracking frame from the noise-free shape (time, RMSE)")
         for rows, cols in sizes:

@@ -124,6 +124,19 @@ def test_wrong_matches_are_screened_out_of_the_start(sheet, camera) -> None:
     assert residuals[-4] > 20.0 and residuals[-5] < 5.0
 
 
+def test_an_overshooting_exact_step_is_retried_on_the_positive_semi_definite_model(camera) -> None:
+    # The 9 x 10 sheet at -5 /m, 1 px, seed 100 (bench_refine.py's case): twice the exact H + lambda D
+    # factorised but its step raised E by 30-300 x the predicted decrease; lambda then grew over 5
+    # rejections and came back over ~10 steps: 40 steps in all. Retried on H+ at the same lambda: 23.
+    sheet = Template.grid(9, 10, 0.297, 0.210, bending=1.0)
+    truth = syn.cylinder_bend(sheet.rest, -5.0)
+    px = syn.observe(camera, truth, np.arange(sheet.n), sigma_px=1.0, rng=np.random.default_rng(100))
+    result = ShapeTracker(sheet, camera).initialize_result(px, np.arange(sheet.n), refine=True)
+    assert result.refinement is not None and result.refinement.converged
+    assert result.refinement.iterations <= 30, result.refinement.iterations
+    assert syn.rmse(result.shape, truth) <= 1.9 * MM  # 1.85 mm either way
+
+
 def test_a_wrong_match_at_a_corner_does_not_fold_it(sheet, camera) -> None:
     # Seed 206 (not used to choose anything) puts one of its 4 random matches on corner 9, 54 px from
     # its true pixel. Kept in the refinement under the robust loss, it folded the corner 31 mm toward

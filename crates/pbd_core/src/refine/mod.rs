@@ -96,7 +96,13 @@
 //! 900-particle sheets, which then crawled: 187 steps on average at 400
 //! particles, the 200-step limit at 900 (seeds 0-2, 1/r = ±5 /m, 1 px); now
 //! 60 and 105. Taking every step on H⁺ instead slows the 9 x 10 sheet's noisy
-//! fits by ~30 %.) The c_ij are updated after each accepted step and held
+//! fits by ~30 %.) Likewise a step of the exact model that raises E is retried
+//! on H⁺ at the same λ before λ grows: H + λD can factorise while nearly
+//! singular along a direction of negative curvature, and its step then
+//! overshoots (gains of -30 to -300), which cost 5 rejections and ~10 steps of
+//! bringing λ back each time (on the cases λ₀ was chosen on: seeds 0-9 of the
+//! 9 x 10 sheet at 1 px and ±5 /m 504 → 413 steps, seeds 0-2 of 20 x 20 and
+//! 30 x 30 337 → 259, the same fits). The c_ij are updated after each accepted step and held
 //! within it. H is sparse (a 3 x 3
 //! block per particle and per mesh edge); it is factorised by the `faer`
 //! crate's sparse supernodal Cholesky (LLᵀ) with an ordering computed once per set of

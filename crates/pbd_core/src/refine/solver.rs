@@ -61,7 +61,8 @@ impl Solver<'_> {
             // not factorise, the step is taken on its positive semi-definite part (the
             // Gauss-Newton model of the compressed edges), and only a failure of both is a
             // rejected step.
-            let Some(predicted) = self.solve(lambda, true).or_else(|| self.solve(lambda, false)) else {
+            let exact = self.solve(lambda, true);
+            let Some(mut predicted) = exact.or_else(|| self.solve(lambda, false)) else {
                 lambda *= nu;
                 nu *= 2.0;
                 if lambda > MAX_DAMPING {
@@ -76,6 +77,18 @@ impl Solver<'_> {
             }
             self.apply_step(&x, &mut trial, 1.0);
             let mut trial_cost = self.problem.cost(&trial);
+            // A step of the exact model that raises E is retried on H⁺ at the same λ before λ
+            // grows: H + λD can factorise while nearly singular along a direction of negative
+            // curvature, and its step then overshoots by orders of magnitude (gains of -30 to -300
+            // on the 9 x 10 sheet at -5 /m), which growing λ by ν = 2, 4, 8, ... took 5 rejections
+            // and ~10 steps to bring λ back from.
+            if trial_cost >= cost && exact.is_some() {
+                if let Some(p) = self.solve(lambda, false) {
+                    predicted = p;
+                    self.apply_step(&x, &mut trial, 1.0);
+                    trial_cost = self.problem.cost(&trial);
+                }
+            }
             let gain = (cost - trial_cost) / predicted;
             if trial_cost < cost && gain > LONG_STEP_GAIN {
                 if let Some(alpha) = self.longer_step(cost, trial_cost) {
