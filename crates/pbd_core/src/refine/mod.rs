@@ -102,8 +102,8 @@
 //! overshoots (gains of -30 to -300), which cost 5 rejections and ~10 steps of
 //! bringing λ back each time (on the cases λ₀ was chosen on: seeds 0-9 of the
 //! 9 x 10 sheet at 1 px and ±5 /m 504 → 413 steps, seeds 0-2 of 20 x 20 and
-//! 30 x 30 337 → 259, the same fits). The c_ij are updated after each accepted step and held
-//! within it. H is sparse (a 3 x 3
+//! 30 x 30 337 → 259, the same fits). The c_ij are updated after each
+//! accepted step and held within it. H is sparse (a 3 x 3
 //! block per particle and per mesh edge); it is factorised by the `faer`
 //! crate's sparse supernodal Cholesky (LLᵀ) with an ordering computed once per set of
 //! unknowns (AMD, or the template's own numbering where its envelope is within
@@ -318,8 +318,9 @@ pub fn infer_refined(
 /// whatever the other terms do not hold: the corner of a sheet, which the
 /// curvature prior does not reach, folds toward it at no cost in the edge
 /// lengths (1 px noise and 5 % random matches on the A4 sheet, seed 206: the
-/// corner under a wrong match 31 mm off, the sheet 3.6 mm RMS against 1.0 mm
-/// without the wrong matches; `tests/test_refine.py`). Where every match is
+/// corner under a wrong match 31 mm off and the sheet 3.6 mm RMS; 1.1 mm with
+/// the flagged matches left out, 1.0 mm with correct matches in their place;
+/// `tests/test_refine.py`). Where every match is
 /// kept, too few would be left, or the refinement without the flagged ones
 /// does not converge, every match is refined as before ([`refine_tracked`];
 /// its steps are added to the first try's).
