@@ -1,11 +1,11 @@
 """Issue 12's synthetic checks, Particle-SfT alone against Particle-SfT + refinement.
 
-    python benches/refine_accuracy.py [--seeds 100-109]
+    python benches/refine_accuracy.py [--seeds 100-109] [--outliers 0.05]
 
 A4 10 x 8 sheet rolled on a cylinder 0.5 m from a 640 x 480, f = 600 px camera,
 every particle seen. Rows: noise-free (1/r = +-5 /m), 1 px noise worst and mean
 over the seeds, tight bend (1/r = +-12 /m, noise-free), and the mean error with
-5 % of the matches replaced by uniform random pixels over the mean without them.
+5 % (``--outliers``) of the matches replaced by uniform random pixels over the mean without them.
 The refinement's parameters were chosen on seeds 0-9; report on others.
 """
 
@@ -41,7 +41,10 @@ def _errors(curvature: float, seeds: list[int], *, sigma_px: float, outliers: fl
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", default="100-109", help="first-last noise seeds (default: 100-109)")
+    parser.add_argument("--outliers", type=float, default=0.05, help="fraction of random matches (default: 0.05)")
     args = parser.parse_args()
+    if not 0.0 < args.outliers < 1.0:
+        parser.error(f"--outliers {args.outliers} is not a fraction in (0, 1)")
     lo, hi = (int(v) for v in args.seeds.split("-"))
     seeds = list(range(lo, hi + 1))
     print(f"{'check':<34} {'1/r':>5}  {'PBD':>8}  {'refined':>8}")
@@ -52,9 +55,11 @@ def main() -> None:
         e = _errors(k, seeds, sigma_px=1.0)
         print(f"{f'1 px, worst of seeds {args.seeds}, mm':<34} {k:>5.0f}  {e[:, 0].max():8.3f}  {e[:, 1].max():8.3f}")
         print(f"{f'1 px, mean of seeds {args.seeds}, mm':<34} {k:>5.0f}  {e[:, 0].mean():8.3f}  {e[:, 1].mean():8.3f}")
-        dirty = _errors(k, seeds, sigma_px=1.0, outliers=0.05)
+        dirty = _errors(k, seeds, sigma_px=1.0, outliers=args.outliers)
         ratio = dirty.mean(axis=0) / e.mean(axis=0)
-        print(f"{'1 px + 5 % random matches / clean':<34} {k:>5.0f}  {ratio[0]:8.2f}  {ratio[1]:8.2f}")
+        label = f"1 px + {args.outliers * 100:g} % random matches / clean"
+        print(f"{label:<34} {k:>5.0f}  {ratio[0]:8.2f}  {ratio[1]:8.2f}")
+        print(f"{'  worst seed with them, mm':<34} {k:>5.0f}  {dirty[:, 0].max():8.3f}  {dirty[:, 1].max():8.3f}")
     for k in (12.0, -12.0):
         e = _errors(k, [0], sigma_px=0.0)[0]
         print(f"{'tight bend, noise-free, mm':<34} {k:>5.0f}  {e[0]:8.3f}  {e[1]:8.3f}")
