@@ -57,7 +57,10 @@ def minima(curvature: float, seeds: list[int]) -> None:
         at_truth = warm.track(px, ids, refine=True)
         assert scratch.refinement is not None and at_truth.refinement is not None
         a, b = scratch.refinement.cost_after, at_truth.refinement.cost_after
-        note = "same minimum" if abs(a - b) <= 1e-3 * b else ("worse local minimum" if a > b else "lower E than the truth's basin")
+        if abs(a - b) <= 1e-3 * b:
+            note = "same minimum"
+        else:
+            note = "worse local minimum" if a > b else "lower E than the truth's basin"
         print(
             f"  {s}: {syn.rmse(scratch.shape, truth) / MM:6.3f} mm  E {a:9.4f}  |  "
             f"{syn.rmse(at_truth.shape, truth) / MM:6.3f} mm  E {b:9.4f}  {note}"
