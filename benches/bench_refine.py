@@ -35,20 +35,25 @@ def _scene(
     return sheet, camera, truth, ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(seed))
 
 
+def _from_scratch(tracker: ss.ShapeTracker, pixels: np.ndarray, ids: np.ndarray, *, refine: bool, repeats: int):
+    """The median time (ms) of ``repeats`` from-scratch inferences, and the last result."""
+    times, result = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = tracker.initialize_result(pixels, ids, refine=refine)
+        times.append((time.perf_counter() - start) * 1e3)
+    assert result is not None
+    return float(np.median(times)), result
+
+
 def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
-        tracker = ss.ShapeTracker(sheet, camera)
-        times, result = [], None
-        for _ in range(repeats):
-            start = time.perf_counter()
-            result = tracker.initialize_result(pixels, ids, refine=refine)
-            times.append((time.perf_counter() - start) * 1e3)
-        assert result is not None
+        median, result = _from_scratch(ss.ShapeTracker(sheet, camera), pixels, ids, refine=refine, repeats=repeats)
         ref = result.refinement
         note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
-        cells.append(f"{np.median(times):9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
+        cells.append(f"{median:9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
     return f"{sheet.n:>7}  PBD {cells[0]}  |  PBD + refinement {cells[1]}"
 
 
@@ -72,12 +77,8 @@ def bench_seeds(rows: int, cols: int, repeats: int, curvature: float, seeds: ran
     times, steps = [], []
     for seed in seeds:
         sheet, camera, _, ids, pixels = _scene(rows, cols, curvature, seed)
-        tracker, each = ss.ShapeTracker(sheet, camera), []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            result = tracker.initialize_result(pixels, ids, refine=True)
-            each.append((time.perf_counter() - start) * 1e3)
-        times.append(float(np.median(each)))
+        median, result = _from_scratch(ss.ShapeTracker(sheet, camera), pixels, ids, refine=True, repeats=repeats)
+        times.append(median)
         steps.append(result.refinement.iterations if result.refinement is not None else 0)
     per_seed = " ".join(f"{t:.1f}" for t in times)
     return (

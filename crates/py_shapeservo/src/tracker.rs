@@ -102,8 +102,8 @@ impl TrackerCore {
             let refined = if refine {
                 let refiner = refiner(slot, &template.inner, setup, stop)?;
                 Some(if screen {
-                    let inlier = refiner.screen_matches(&obs);
-                    refine_screened(tracker, refiner, &obs, &known, &inlier)?
+                    let kept = refiner.screened(&obs)?;
+                    refine_screened(tracker, refiner, &obs, &kept, &known)?
                 } else {
                     refine_tracked(tracker, refiner, &obs, &known)?
                 })

@@ -185,11 +185,13 @@ pub struct Refiner {
 }
 
 impl Refiner {
-    /// One flag per match of `obs`: false where the [`Screen`] takes it for a wrong match.
-    pub fn screen_matches(&self, obs: &Observations) -> Vec<bool> {
+    /// The matches of `obs` that the [`Screen`] does not take for wrong ones.
+    pub fn screened(&self, obs: &Observations) -> Result<Observations> {
         let w = self.scale.matrix();
         let pixels: Vec<Vector2<f64>> = obs.rays().iter().map(|l| w * Vector2::new(l.x / l.z, l.y / l.z)).collect();
-        self.screen.inliers(obs.ids(), &pixels)
+        let inlier = self.screen.inliers(obs.ids(), &pixels);
+        let kept = || obs.ids().iter().zip(obs.rays()).zip(&inlier).filter(|(_, &k)| k).map(|(pair, _)| pair);
+        Observations::new(kept().map(|(&i, _)| i).collect(), &kept().map(|(_, &l)| l).collect::<Vec<_>>(), self.n)
     }
 
     /// A refiner over the A-constraints (mesh edges) of the template.
@@ -300,20 +302,14 @@ pub fn infer_refined(
     stop: StopCheck<'_>,
 ) -> Result<(TrackOutcome, RefineOutcome)> {
     check_determined(obs, known)?;
-    let inlier = refiner.screen_matches(obs);
-    let subset = matches_where(obs, &inlier, refiner.n)?;
-    let screened = subset.len() < obs.len() && check_determined(&subset, known).is_ok();
-    let outcome = tracker.infer_from_scratch_with_stop(if screened { &subset } else { obs }, known, params, stop)?;
-    let refined = if screened {
-        refine_screened(tracker, refiner, obs, known, &inlier)?
-    } else {
-        refine_tracked(tracker, refiner, obs, known)?
-    };
-    Ok((outcome, refined))
+    let kept = refiner.screened(obs)?;
+    let start = if kept.len() < obs.len() && check_determined(&kept, known).is_ok() { &kept } else { obs };
+    let outcome = tracker.infer_from_scratch_with_stop(start, known, params, stop)?;
+    Ok((outcome, refine_screened(tracker, refiner, obs, &kept, known)?))
 }
 
-/// Refines the tracker's stored shape without the matches that `inlier` (one
-/// flag per match, as [`Refiner::screen_matches`] gives) marks as wrong. A
+/// Refines the tracker's stored shape with the matches `kept` of `obs` only
+/// (those [`Refiner::screened`] keeps), leaving out the ones flagged wrong. A
 /// wrong match kept in the fit, even weighed down by the robust loss, pulls on
 /// whatever the other terms do not hold: the corner of a sheet, which the
 /// curvature prior does not reach, folds toward it at no cost in the edge
@@ -331,15 +327,14 @@ pub fn refine_screened(
     tracker: &mut Tracker,
     refiner: &mut Refiner,
     obs: &Observations,
+    kept: &Observations,
     known: &KnownPoints,
-    inlier: &[bool],
 ) -> Result<RefineOutcome> {
-    let kept = matches_where(obs, inlier, refiner.n)?;
     let flagged = obs.len() - kept.len();
-    if flagged == 0 || check_determined(&kept, known).is_err() {
+    if flagged == 0 || check_determined(kept, known).is_err() {
         return refine_tracked(tracker, refiner, obs, known);
     }
-    let mut result = refine_tracked(tracker, refiner, &kept, known)?;
+    let mut result = refine_tracked(tracker, refiner, kept, known)?;
     if result.converged() {
         let shape = tracker.shape();
         result.residuals_px = Problem::new(refiner, obs, shape).residuals_px(shape);
@@ -350,12 +345,6 @@ pub fn refine_screened(
     }
     result.screened_out = flagged;
     Ok(result)
-}
-
-/// The matches of `obs` whose flag in `keep` is set.
-fn matches_where(obs: &Observations, keep: &[bool], n: usize) -> Result<Observations> {
-    let kept = || obs.ids().iter().zip(obs.rays()).zip(keep).filter(|(_, &k)| k).map(|(pair, _)| pair);
-    Observations::new(kept().map(|(&i, _)| i).collect(), &kept().map(|(_, &l)| l).collect::<Vec<_>>(), n)
 }
 
 /// Refines the tracker's stored shape (the result of its last call) and

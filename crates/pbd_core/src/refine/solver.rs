@@ -25,8 +25,9 @@ const INITIAL_DAMPING: f64 = 1e-3;
 const MIN_DAMPING: f64 = 1e-12;
 /// Gain (actual over predicted decrease) above which the step is stretched along
 /// its direction: the model is then much stiffer along δ than E is. On the
-/// 10,000-particle sheet from a coarse-to-fine start (`bench_refine.py --coarse 9
-/// --sizes 100x100`) λ sits at its floor with gains of 1.92 step after step (E's
+/// 10,000-particle sheet from a coarse-to-fine start (every 9th row and column
+/// as the coarse template, the benchmark's prototype, 2d290a1, of the start
+/// `initialize` now takes) λ sits at its floor with gains of 1.92 step after step (E's
 /// curvature along δ ~1/12 of the model's: H⁺ and the prior's conservative
 /// model), and the fit took 127 steps; stretching took 42 with 1.5 (72 with 1.2,
 /// chosen there), and 1-6 % fewer steps on the 9 x 10 selection cases.
