@@ -74,7 +74,7 @@
 //! normal equations: with weights w_i = ρ'(|r_i|²) at the current x,
 //!
 //! ```text
-//! (H + λ D) δ = -g,   H = Σ w_i J_iᵀJ_i + Σ κ² H_ij + μ² SᵀS ⊗ I₃,   g = Σ w_i J_iᵀ r_i + Σ κ² J_ijᵀ e_ij + μ² Σ (n nᵀ S x) ⊗ S,
+//! (H + λ D) δ = -g,   H = Σ w_i J_iᵀJ_i + Σ κ² H_ij + μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ,   g = Σ w_i J_iᵀ r_i + Σ κ² J_ijᵀ e_ij + μ² Σ_k S_kᵀ ⊗ n_k n_kᵀ S_k x,
 //! H_ij = u uᵀ + (e_ij / |d|) (I - u uᵀ)  (± on the blocks of i and j),  d = x_i - x_j, u = d/|d|, e_ij = |d| - c_ij,
 //! ```
 //!
@@ -83,10 +83,19 @@
 //! faces the camera a depth change alters the edge lengths only to second
 //! order, so along the lines of sight the term e_ij/|d| (I - u uᵀ) is most of
 //! the curvature, and without it LM crawled (and stopped short: 0.6 mm off on
-//! the A4 test sheet). The prior enters H through μ² SᵀS ⊗ I₃ (S the
-//! stencils A₀ (K_i - K_j)), the Hessian of the unprojected term, which bounds
-//! the projected one's (n nᵀ ≼ I): its gradient is exact, its model
-//! conservative, and H keeps one constant pattern. H is indefinite where edges
+//! the A4 test sheet). The prior enters H through μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ
+//! (S_k the stencil A₀ (K_i - K_j) as a row over the particles, n_k its normal,
+//! held within a step), the exact Hessian of the projected term, accumulated at
+//! each linearisation (one 3 x 3 block per pair of a stencil's members, in the
+//! pattern of H, which does not change). It used to enter as μ² SᵀS ⊗ I₃, the
+//! Hessian of the unprojected term: constant, and a bound (n nᵀ ≼ I), but stiff
+//! along the tangential motions that the projected term does not see. Where the
+//! prior is strong against the data (fine templates: A₀ grows with the particle
+//! count) that cost steps: 1 px, 1/r = +5 / -5 /m, from the coarse-to-fine start,
+//! 10,000 particles 27 / 28 LM steps with the bound and 14 / 14 exact (7.0 / 8.1 s
+//! to 4.0 / 4.2 s), 3,600 particles 15 / 18 and 14 / 16; from 90 to 2,025
+//! particles the steps are the same or one fewer, the fits the same to 1 µm, and a
+//! step costs ~6 % more (the accumulation; `python benches/bench_refine.py`). H is indefinite where edges
 //! are compressed (e_ij < 0), as they are all over a crumpled Particle-SfT start: where H + λD does not
 //! factorise, the step is taken on H⁺, H with the compressed edges' negative term
 //! dropped (their Gauss-Newton model κ² u uᵀ), which is positive semi-definite, so

@@ -22,6 +22,15 @@ pub(super) enum Part {
     Compressed,
 }
 
+/// A block (a, b), a ≤ b, of H that the prior fills: its place in the value arrays.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct PriorBlock {
+    column_block: usize,
+    /// Offset of the block's first row in each of its columns.
+    offset: usize,
+    diagonal: bool,
+}
+
 /// The sparse normal matrix H (upper triangle, CSC) over the free particles,
 /// its symbolic Cholesky factorisation and every buffer of the loop.
 pub(super) struct Normal {
@@ -34,8 +43,14 @@ pub(super) struct Normal {
     /// Off-diagonal blocks above the diagonal in each column block.
     pub(super) upper_count: Vec<usize>,
     pub(super) symbolic: SymbolicCholesky<usize>,
-    /// LᵀL of the bending term (unit weight), in the layout of `hessian`.
-    pub(super) bending: Vec<f64>,
+    /// The blocks of H that the prior fills.
+    pub(super) prior_blocks: Vec<PriorBlock>,
+    /// Per block (`prior_ranges[b]..prior_ranges[b + 1]`), every stencil k with both of the
+    /// block's particles among its members, and c_a c_b.
+    pub(super) prior_terms: Vec<(f64, usize)>,
+    pub(super) prior_ranges: Vec<usize>,
+    /// Per stencil, μ² n_k n_kᵀ (symmetric: xx, xy, xz, yy, yz, zz), set by the caller before `add_prior`.
+    pub(super) prior_normals: Vec<[f64; 6]>,
     /// The positive semi-definite part of H (every term but the compressed edges' negative curvature).
     pub(super) hessian: Vec<f64>,
     /// The compressed edges' negative curvature κ² e/|d| (I - u uᵀ), e < 0, in the layout of `hessian`.
@@ -114,7 +129,10 @@ impl Normal {
         ]);
         let nnz = row_idx.len();
         let mut normal = Self {
-            bending: vec![0.0; nnz],
+            prior_blocks: Vec::new(),
+            prior_terms: Vec::new(),
+            prior_ranges: Vec::new(),
+            prior_normals: vec![[0.0; 6]; stencils.len()],
             upper_count: above.iter().map(Vec::len).collect(),
             block,
             col_ptr,
@@ -131,28 +149,64 @@ impl Normal {
             trial: vec![Vec3::zeros(); n],
             stack: MemBuffer::new(scratch),
         };
-        normal.fill_bending(stencils, &above);
+        normal.fill_prior_blocks(stencils, &above);
         Ok(normal)
     }
 
-    /// SᵀS of the curvature-variation stencils over the free particles (a multiple of I₃ per block).
-    pub(super) fn fill_bending(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
-        for s in stencils {
+    /// Every block of H that the prior fills, with the stencils that fill it.
+    fn fill_prior_blocks(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
+        let mut index: std::collections::HashMap<[usize; 2], usize> = std::collections::HashMap::new();
+        let mut terms: Vec<Vec<(f64, usize)>> = Vec::new();
+        for (k, s) in stencils.iter().enumerate() {
             for (a, ca) in s.members() {
                 for (b, cb) in s.members() {
                     let (ba, bb) = (self.block[a], self.block[b]);
                     if ba == usize::MAX || bb == usize::MAX || ba > bb {
                         continue;
                     }
-                    for c in 0..3 {
-                        let column = self.col_ptr[3 * bb + c];
-                        let index = if ba == bb {
-                            column + 3 * self.upper_count[bb] + c
+                    let next = self.prior_blocks.len();
+                    let block = *index.entry([ba, bb]).or_insert(next);
+                    if block == next {
+                        let slot = if ba == bb {
+                            self.upper_count[bb]
                         } else {
-                            column + 3 * above[bb].binary_search(&ba).expect("coupled") + c
+                            above[bb].binary_search(&ba).expect("coupled")
                         };
-                        self.bending[index] += ca * cb;
+                        self.prior_blocks.push(PriorBlock { column_block: bb, offset: 3 * slot, diagonal: ba == bb });
+                        terms.push(Vec::new());
                     }
+                    terms[block].push((ca * cb, k));
+                }
+            }
+        }
+        self.prior_ranges.push(0);
+        for t in terms {
+            self.prior_terms.extend(t);
+            self.prior_ranges.push(self.prior_terms.len());
+        }
+    }
+
+    /// Adds μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ (`prior_normals`) to `hessian`.
+    pub(super) fn add_prior(&mut self) {
+        const ENTRY: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
+        for (b, p) in self.prior_blocks.iter().enumerate() {
+            let mut v = [0.0; 6];
+            for &(weight, k) in &self.prior_terms[self.prior_ranges[b]..self.prior_ranges[b + 1]] {
+                let m = &self.prior_normals[k];
+                v = [
+                    v[0] + weight * m[0],
+                    v[1] + weight * m[1],
+                    v[2] + weight * m[2],
+                    v[3] + weight * m[3],
+                    v[4] + weight * m[4],
+                    v[5] + weight * m[5],
+                ];
+            }
+            for c in 0..3 {
+                let start = self.col_ptr[3 * p.column_block + c] + p.offset;
+                let rows = if p.diagonal { c + 1 } else { 3 };
+                for r in 0..rows {
+                    self.hessian[start + r] += v[ENTRY[r][c]];
                 }
             }
         }

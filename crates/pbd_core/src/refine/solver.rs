@@ -28,8 +28,8 @@ const MIN_DAMPING: f64 = 1e-12;
 /// 10,000-particle sheet from a coarse-to-fine start (every 9th row and column
 /// as the coarse template, the benchmark's prototype, 2d290a1, of the start
 /// `initialize` now takes) λ sits at its floor with gains of 1.92 step after step (E's
-/// curvature along δ ~1/12 of the model's: H⁺ and the prior's conservative
-/// model), and the fit took 127 steps; stretching took 42 with 1.5 (72 with 1.2,
+/// curvature along δ ~1/12 of the model's: H⁺ and the bound μ² SᵀS ⊗ I₃ that
+/// the prior's model then was, see the module docs), and the fit took 127 steps; stretching took 42 with 1.5 (72 with 1.2,
 /// chosen there), and 1-6 % fewer steps on the 9 x 10 selection cases.
 const LONG_STEP_GAIN: f64 = 1.5;
 /// Largest stretch of a step.
@@ -133,12 +133,13 @@ impl Solver<'_> {
     pub(super) fn linearise(&mut self, x: &[Vec3]) {
         let (normal, problem) = (&mut self.normal, &self.problem);
         let mu2 = problem.mu * problem.mu;
-        for (h, b) in normal.hessian.iter_mut().zip(&normal.bending) {
-            *h = mu2 * b;
-        }
+        normal.hessian.fill(0.0);
         normal.compressed.fill(0.0);
         normal.gradient.fill(0.0);
         for (k, s) in problem.stencils.iter().enumerate() {
+            let n = problem.directions[k];
+            normal.prior_normals[k] =
+                [n.x * n.x, n.x * n.y, n.x * n.z, n.y * n.y, n.y * n.z, n.z * n.z].map(|v| v * mu2);
             let r = problem.stencil_residual(k, x) * mu2;
             for (a, c) in s.members() {
                 if normal.block[a] != usize::MAX {
@@ -146,6 +147,7 @@ impl Solver<'_> {
                 }
             }
         }
+        normal.add_prior();
         for (k, &i) in problem.obs.ids().iter().enumerate() {
             let b = normal.block[i];
             let p = x[i];
@@ -260,5 +262,62 @@ impl Solver<'_> {
         let slope: f64 = self.normal.gradient.iter().zip(&self.normal.step).map(|(g, d)| g * d).sum();
         let curvature = 2.0 * (trial_cost - cost - slope);
         (slope < 0.0 && curvature > 0.0).then(|| (-slope / curvature).min(MAX_STEP_STRETCH)).filter(|&a| a > 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::refine::{PixelScale, RefineParams, Refiner};
+    use crate::template::Template;
+    use crate::tracker::Observations;
+
+    /// H v from the upper triangle of `values` (CSC, the layout of `Normal::hessian`).
+    fn product(normal: &Normal, values: &[f64], v: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; v.len()];
+        for j in 0..v.len() {
+            let column = normal.col_ptr[j]..normal.col_ptr[j + 1];
+            for (&r, &h) in normal.row_idx[column.clone()].iter().zip(&values[column]) {
+                y[r] += h * v[j];
+                if r != j {
+                    y[j] += h * v[r];
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn the_prior_s_hessian_is_the_exact_one_of_its_term() {
+        // The prior alone (no matches, no edge term) on a sheet whose curvature changes
+        // (z = 20 x³ - 3 y²), its normals held as within a step: H v against the central
+        // difference of the gradient. The bound μ² SᵀS ⊗ I₃ that the model was before is off
+        // by the prior's tangential part (relative error 0.72 here).
+        let template = Template::grid(8, 10, 0.297, 0.210, 1.0).unwrap();
+        let refiner =
+            Refiner::new(&template, PixelScale::new(600.0, 600.0, 0.0).unwrap(), RefineParams::default()).unwrap();
+        let shape: Vec<Vec3> =
+            template.rest().iter().map(|p| Vec3::new(p.x, p.y, 0.5 + 20.0 * p.x.powi(3) - 3.0 * p.y * p.y)).collect();
+        let obs = Observations::new(Vec::new(), &[], template.len()).unwrap();
+        let mut problem = Problem::new(&refiner, &obs, &shape);
+        problem.kappa = 0.0;
+        let normal = Normal::new(template.len(), &refiner.edges, &refiner.stencils, &[]).unwrap();
+        let mut solver = Solver { normal, problem };
+        let v: Vec<f64> = (0..3 * template.len()).map(|k| ((k * 7919) % 101) as f64 / 50.0 - 1.0).collect();
+        let gradient_at = |solver: &mut Solver, t: f64| {
+            let x: Vec<Vec3> =
+                shape.iter().enumerate().map(|(i, p)| p + Vec3::from_column_slice(&v[3 * i..3 * i + 3]) * t).collect();
+            solver.linearise(&x);
+            solver.normal.gradient.clone()
+        };
+        let eps = 1e-6;
+        let (plus, minus) = (gradient_at(&mut solver, eps), gradient_at(&mut solver, -eps));
+        solver.linearise(&shape);
+        let hv = product(&solver.normal, &solver.normal.hessian, &v);
+        let difference: Vec<f64> = plus.iter().zip(&minus).map(|(p, m)| (p - m) / (2.0 * eps)).collect();
+        let norm = |a: &[f64]| a.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let error: Vec<f64> = hv.iter().zip(&difference).map(|(a, b)| a - b).collect();
+        assert!(norm(&hv) > 0.0);
+        assert!(norm(&error) < 1e-6 * norm(&hv), "relative error {:e}", norm(&error) / norm(&hv));
     }
 }
