@@ -130,7 +130,14 @@
 //!
 //! **Stopping rule.** Converged when the predicted decrease of the Gauss-Newton
 //! model, ½ δᵀ(λDδ - g), or the actual decrease of an accepted step falls
-//! below `tolerance · E`. Not converged when `max_iters` steps are tried first,
+//! below `tolerance · E` (10⁻⁷ by default). E is the negative log-likelihood in
+//! pixels² under 1 px noise, so a remaining decrease ΔE = ½ δᵀHδ leaves the fit
+//! √(2ΔE) standard deviations (along its worst direction) from the model's minimum:
+//! at 10⁻⁷ E that is 0.04 σ on a 10,000-particle sheet (E ≈ 8,300) and 0.003 σ
+//! on a 90-particle one (E ≈ 50). It was 10⁻¹⁰; on the 1 px cases λ₀ was chosen on
+//! (seeds 0-9 of the 9 x 10 sheet, seeds 0-2 of 20 x 20 and 30 x 30, ±5 /m)
+//! 10⁻⁷ took 612 steps instead of 676, the errors the same to 1 µm (10⁻⁸ 635;
+//! 10⁻⁶ 585, errors up to 1.4 µm apart). Not converged when `max_iters` steps are tried first,
 //! when no step lowers E for λ up to 10¹⁶, or when neither model factorises: then
 //! the input shape is kept and the reason reported ([`NotConverged`]), so the
 //! result is never worse than its input.

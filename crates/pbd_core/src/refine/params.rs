@@ -43,7 +43,7 @@ pub struct RefineParams {
     pub bending: f64,
     /// ρ of the reprojection errors.
     pub loss: RobustLoss,
-    /// Relative decrease of E below which the fit has converged.
+    /// Relative decrease of E below which the fit has converged (the stopping rule in the module docs).
     pub tolerance: f64,
 }
 
@@ -51,7 +51,7 @@ impl Default for RefineParams {
     /// Chosen on synthetic cylinder bends (0-1 px noise, 5 % wrong matches)
     /// and the Kinect paper sequence; see benches/README.md.
     fn default() -> Self {
-        Self { max_iters: 200, stiffness: 30.0, bending: 0.07, loss: RobustLoss::Cauchy(3.0), tolerance: 1e-10 }
+        Self { max_iters: 200, stiffness: 30.0, bending: 0.07, loss: RobustLoss::Cauchy(3.0), tolerance: 1e-7 }
     }
 }
 
