@@ -1,13 +1,14 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
     python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
-                                   [--warm | --seeds 100-109]
+                                   [--warm | --seeds 100-109] [--tolerance 1e-7]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
 every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
 ``--seeds FIRST-LAST`` times from scratch + refinement on each of those noise seeds instead of
-seed 100 and prints the median over seeds and the slowest. ``--warm`` times a tracking frame
+seed 100 and prints the median over seeds and the slowest, the LM steps and the mean and worst RMSE.
+``--tolerance`` sets the refinement's stopping tolerance (``RefineParams.tolerance``). ``--warm`` times a tracking frame
 instead: the tracker is initialised from the noise-free pixels (a good start, as in tracking),
 then one ``track`` of the noisy pixels with and without refinement.
 Templates of more than ``shapeservo.coarse.COARSE_ABOVE`` particles refine from the package's
@@ -22,6 +23,10 @@ import time
 import numpy as np
 import shapeservo as ss
 from shapeservo import synthetic as syn
+from shapeservo.tracker import RefineParams
+
+#: The refinement's settings of every tracker here (``--tolerance`` replaces the default).
+PARAMS = RefineParams()
 
 
 def _scene(
@@ -50,7 +55,8 @@ def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
-        median, result = _from_scratch(ss.ShapeTracker(sheet, camera), pixels, ids, refine=refine, repeats=repeats)
+        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
+        median, result = _from_scratch(tracker, pixels, ids, refine=refine, repeats=repeats)
         ref = result.refinement
         note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
         cells.append(f"{median:9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
@@ -61,7 +67,7 @@ def bench_warm(rows: int, cols: int, curvature: float) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
-        tracker = ss.ShapeTracker(sheet, camera)
+        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
         tracker.initialize(camera.project(truth), ids, refine=False)
         start = time.perf_counter()
         result = tracker.track(pixels, ids, refine=refine)
@@ -74,16 +80,19 @@ def bench_warm(rows: int, cols: int, curvature: float) -> str:
 
 def bench_seeds(rows: int, cols: int, repeats: int, curvature: float, seeds: range) -> str:
     """From scratch with refinement on each noise seed: the median time of each, their median and the slowest."""
-    times, steps = [], []
+    times, steps, errors = [], [], []
     for seed in seeds:
-        sheet, camera, _, ids, pixels = _scene(rows, cols, curvature, seed)
-        median, result = _from_scratch(ss.ShapeTracker(sheet, camera), pixels, ids, refine=True, repeats=repeats)
+        sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature, seed)
+        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
+        median, result = _from_scratch(tracker, pixels, ids, refine=True, repeats=repeats)
         times.append(median)
         steps.append(result.refinement.iterations if result.refinement is not None else 0)
+        errors.append(syn.rmse(result.shape, truth) * 1e3)
     per_seed = " ".join(f"{t:.1f}" for t in times)
     return (
         f"{rows * cols:>7}  1/r {curvature:+g}: median {np.median(times):.1f} ms, slowest {max(times):.1f} ms "
-        f"(seeds {seeds.start}-{seeds.stop - 1}: {per_seed} ms; {sum(steps)} LM steps in all)"
+        f"(seeds {seeds.start}-{seeds.stop - 1}: {per_seed} ms; {sum(steps)} LM steps in all; "
+        f"RMSE mean {np.mean(errors):.4f} mm, worst {max(errors):.4f} mm)"
     )
 
 
@@ -115,7 +124,11 @@ def main() -> None:
     parser.add_argument("--curvature", type=float, default=5.0, help="1/r of the bend, 1/m (default: 5)")
     parser.add_argument("--warm", action="store_true", help="one tracking frame from a noise-free start (one repeat)")
     parser.add_argument("--seeds", type=_seed_range, help="FIRST-LAST: from scratch on each noise seed instead of 100")
+    parser.add_argument("--tolerance", type=float, help="the refinement's stopping tolerance (default: the package's)")
     args = parser.parse_args()
+    if args.tolerance is not None:
+        global PARAMS
+        PARAMS = RefineParams(tolerance=args.tolerance)
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
     if args.seeds is not None:
         print("particles  from scratch + refinement over noise seeds (each seed's median time)")
