@@ -155,34 +155,55 @@ impl Normal {
 
     /// Every block of H that the prior fills, with the stencils that fill it.
     fn fill_prior_blocks(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
-        let mut index: std::collections::HashMap<[usize; 2], usize> = std::collections::HashMap::new();
-        let mut terms: Vec<Vec<(f64, usize)>> = Vec::new();
-        for (k, s) in stencils.iter().enumerate() {
-            for (a, ca) in s.members() {
-                for (b, cb) in s.members() {
-                    let (ba, bb) = (self.block[a], self.block[b]);
-                    if ba == usize::MAX || bb == usize::MAX || ba > bb {
-                        continue;
+        // Every block of H's pattern by its place: column block bb, slot s (the diagonal last).
+        let mut first = Vec::with_capacity(above.len() + 1);
+        first.push(0);
+        for list in above {
+            first.push(first.last().copied().unwrap_or(0) + list.len() + 1);
+        }
+        let place = |ba: usize, bb: usize| {
+            let slot = if ba == bb { above[bb].len() } else { above[bb].binary_search(&ba).expect("coupled") };
+            first[bb] + slot
+        };
+        let pairs = |visit: &mut dyn FnMut(usize, f64, usize)| {
+            for (k, s) in stencils.iter().enumerate() {
+                for (a, ca) in s.members() {
+                    for (b, cb) in s.members() {
+                        let (ba, bb) = (self.block[a], self.block[b]);
+                        if ba != usize::MAX && bb != usize::MAX && ba <= bb {
+                            visit(place(ba, bb), ca * cb, k);
+                        }
                     }
-                    let next = self.prior_blocks.len();
-                    let block = *index.entry([ba, bb]).or_insert(next);
-                    if block == next {
-                        let slot = if ba == bb {
-                            self.upper_count[bb]
-                        } else {
-                            above[bb].binary_search(&ba).expect("coupled")
-                        };
-                        self.prior_blocks.push(PriorBlock { column_block: bb, offset: 3 * slot, diagonal: ba == bb });
-                        terms.push(Vec::new());
-                    }
-                    terms[block].push((ca * cb, k));
                 }
             }
+        };
+        // Counting sort of the terms by block, each block's terms in stencil order.
+        let total = first[above.len()];
+        let mut start = vec![0usize; total + 1];
+        pairs(&mut |id, _, _| start[id + 1] += 1);
+        for id in 0..total {
+            start[id + 1] += start[id];
         }
+        let mut terms = vec![(0.0, 0); start[total]];
+        let mut next = start.clone();
+        pairs(&mut |id, weight, k| {
+            terms[next[id]] = (weight, k);
+            next[id] += 1;
+        });
         self.prior_ranges.push(0);
-        for t in terms {
-            self.prior_terms.extend(t);
-            self.prior_ranges.push(self.prior_terms.len());
+        for (bb, list) in above.iter().enumerate() {
+            for slot in 0..=list.len() {
+                let id = first[bb] + slot;
+                if start[id + 1] > start[id] {
+                    self.prior_terms.extend_from_slice(&terms[start[id]..start[id + 1]]);
+                    self.prior_ranges.push(self.prior_terms.len());
+                    self.prior_blocks.push(PriorBlock {
+                        column_block: bb,
+                        offset: 3 * slot,
+                        diagonal: slot == list.len(),
+                    });
+                }
+            }
         }
     }
 
