@@ -22,13 +22,12 @@ pub(super) enum Part {
     Compressed,
 }
 
-/// A block (a, b), a ≤ b, of H that the prior fills: its place in the value arrays.
+/// A block (a, b), a ≤ b, of H that the prior fills: column block b and a's slot in it
+/// (`upper_count[b]` for the diagonal block).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct PriorBlock {
     column_block: usize,
-    /// Offset of the block's first row in each of its columns.
-    offset: usize,
-    diagonal: bool,
+    slot: usize,
 }
 
 /// The sparse normal matrix H (upper triangle, CSC) over the free particles,
@@ -197,11 +196,7 @@ impl Normal {
                 if start[id + 1] > start[id] {
                     self.prior_terms.extend_from_slice(&terms[start[id]..start[id + 1]]);
                     self.prior_ranges.push(self.prior_terms.len());
-                    self.prior_blocks.push(PriorBlock {
-                        column_block: bb,
-                        offset: 3 * slot,
-                        diagonal: slot == list.len(),
-                    });
+                    self.prior_blocks.push(PriorBlock { column_block: bb, slot });
                 }
             }
         }
@@ -209,8 +204,8 @@ impl Normal {
 
     /// Adds μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ (`prior_normals`) to `hessian`.
     pub(super) fn add_prior(&mut self) {
-        const ENTRY: [[usize; 3]; 3] = [[0, 1, 2], [1, 3, 4], [2, 4, 5]];
-        for (b, p) in self.prior_blocks.iter().enumerate() {
+        for b in 0..self.prior_blocks.len() {
+            let p = self.prior_blocks[b];
             let mut v = [0.0; 6];
             for &(weight, k) in &self.prior_terms[self.prior_ranges[b]..self.prior_ranges[b + 1]] {
                 let m = &self.prior_normals[k];
@@ -223,12 +218,11 @@ impl Normal {
                     v[5] + weight * m[5],
                 ];
             }
-            for c in 0..3 {
-                let start = self.col_ptr[3 * p.column_block + c] + p.offset;
-                let rows = if p.diagonal { c + 1 } else { 3 };
-                for r in 0..rows {
-                    self.hessian[start + r] += v[ENTRY[r][c]];
-                }
+            let block = Matrix3::new(v[0], v[1], v[2], v[1], v[3], v[4], v[2], v[4], v[5]);
+            if p.slot == self.upper_count[p.column_block] {
+                self.add_diagonal(Part::Definite, p.column_block, &block);
+            } else {
+                self.add_off_diagonal(Part::Definite, p.column_block, p.slot, &block);
             }
         }
     }

@@ -29,8 +29,9 @@ const MIN_DAMPING: f64 = 1e-12;
 /// as the coarse template, the benchmark's prototype, 2d290a1, of the start
 /// `initialize` now takes) λ sits at its floor with gains of 1.92 step after step (E's
 /// curvature along δ ~1/12 of the model's: H⁺ and the bound μ² SᵀS ⊗ I₃ that
-/// the prior's model then was, see the module docs), and the fit took 127 steps; stretching took 42 with 1.5 (72 with 1.2,
-/// chosen there), and 1-6 % fewer steps on the 9 x 10 selection cases.
+/// the prior's model then was, see the module docs), and the fit took 127 steps;
+/// stretching took 42 with 1.5 (72 with 1.2, chosen there), and 1-6 % fewer
+/// steps on the 9 x 10 selection cases.
 const LONG_STEP_GAIN: f64 = 1.5;
 /// Largest stretch of a step.
 const MAX_STEP_STRETCH: f64 = 64.0;
