@@ -26,6 +26,7 @@ __all__ = [
     "TrackerBusyError",
     "TrackingDivergedError",
     "TrackingLostError",
+    "UnreachableError",
     "WorldError",
 ]
 
@@ -36,6 +37,10 @@ class ShapeServoError(Exception):
 
 class InputError(ShapeServoError, ValueError):
     """Bad input: wrong shapes, non-finite numbers, out-of-range ids, degenerate geometry, malformed files."""
+
+
+class UnreachableError(InputError):
+    """A scenario pose that an arm cannot reach (inverse kinematics finds no solution from its seed)."""
 
 
 class RunError(ShapeServoError, RuntimeError):

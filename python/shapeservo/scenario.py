@@ -20,6 +20,11 @@ frame of the template moved to the patch's rest centroid) and a ``curvature``
 before relaxing to equilibrium with the true β (its sign picks the buckle).
 An arm's gripper holds its patch with ``patch_from_ee`` fixed; its joint angles
 in a configuration are found by IK from ``q_seed``.
+
+Seeds (``[vary]``): a run's seed draws the pixel noise and the matches; with ``[vary]`` it also
+draws the conditions, so that a study over seeds repeats different experiments rather than one:
+each arm's desired patch pose moved and turned within the given bounds, the world's β in a range
+(:mod:`shapeservo.sim.vary`). ``result.json`` records what was drawn.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ else:  # pragma: no cover - Python 3.10
 
 from shapeservo._validate import FloatArray
 from shapeservo.errors import InputError
-from shapeservo.scenario_schema import ControlTable, ScenarioFile, TrackerTable, WorldTable, validate
+from shapeservo.scenario_schema import ControlTable, ScenarioFile, TrackerTable, VaryTable, WorldTable, validate
 
 __all__ = [
     "ArmSpec",
@@ -49,6 +54,7 @@ __all__ = [
     "Scenario",
     "TemplateSpec",
     "TrackerSpec",
+    "VarySpec",
     "WorldSpec",
     "builtin_names",
     "load_scenario",
@@ -142,6 +148,23 @@ class WorldSpec:
     mujoco: Any = None
 
 
+@dataclass(frozen=True)
+class VarySpec:
+    """``[vary]``: what each run's seed draws (:mod:`shapeservo.sim.vary`): the arms' desired patch poses moved
+    by up to ``desired_position_m`` (m, per world axis) and turned by up to ``desired_rotation_deg``; the
+    world's β drawn log-uniformly in ``true_bending`` (``None``: the template's). Defaults: nothing drawn."""
+
+    desired_position_m: float = 0.0
+    desired_rotation_deg: float = 0.0
+    true_bending: tuple[float, float] | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether anything is drawn (a range of one value draws nothing)."""
+        b = self.true_bending
+        return self.desired_position_m > 0 or self.desired_rotation_deg > 0 or (b is not None and b[0] < b[1])
+
+
 def _spec(cls: Any, table: Any) -> Any:
     return cls(**table.model_dump())
 
@@ -166,6 +189,7 @@ class Scenario:
     control: ControlSpec = field(default_factory=lambda: _spec(ControlSpec, ControlTable()))
     tracker: TrackerSpec = field(default_factory=lambda: _spec(TrackerSpec, TrackerTable()))
     world: WorldSpec = field(default_factory=lambda: _spec(WorldSpec, WorldTable()))
+    vary: VarySpec = VarySpec()
     iterations: int = 300
     seed: int = 0
     tolerance_mm: float = 1.0
@@ -317,6 +341,23 @@ def _world(f: ScenarioFile) -> WorldSpec:
     return WorldSpec(w.engine, w.relax_iters, w.relax_eps, w.solver_iters, mujoco)
 
 
+def _vary(f: ScenarioFile, world: WorldSpec) -> VarySpec:
+    v: VaryTable = f.vary
+    moves = v.desired_position_m > 0 or v.desired_rotation_deg > 0
+    if moves and f.desired.shape is not None:
+        raise InputError(
+            "vary.desired_position_m / vary.desired_rotation_deg move the [desired] patch poses, "
+            "but [desired] is a goal shape (desired.shape): give [desired.patches] to vary them"
+        )
+    if v.true_bending is not None and world.engine != "pbd":
+        raise InputError(
+            f"vary.true_bending draws the PBD world's β, but world.engine = {world.engine!r} takes its stiffness "
+            "from [world.mujoco]: sweep its keys with --set instead"
+        )
+    bending = None if v.true_bending is None else (v.true_bending[0], v.true_bending[1])
+    return VarySpec(v.desired_position_m, v.desired_rotation_deg, bending)
+
+
 def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Path | None = None) -> Scenario:
     """Checks a scenario given as a TOML-like dict and builds the :class:`Scenario`.
 
@@ -332,6 +373,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Pa
         path = Path(f.desired.shape) if base_dir is None else Path(base_dir) / f.desired.shape
         goal = goal_config(path, tmpl, [(a.name, a.patch) for a in arms] + [(p.name, p.patch) for p in fixed])
     configs = _configs(f, [a.name for a in arms] + [p.name for p in fixed], fixed, goal)
+    world = _world(f)
     return Scenario(
         name=f.name,
         description=f.description,
@@ -348,7 +390,8 @@ def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Pa
         desired=configs["desired"],
         control=_spec(ControlSpec, f.control),
         tracker=_spec(TrackerSpec, f.tracker),
-        world=_world(f),
+        world=world,
+        vary=_vary(f, world),
         iterations=f.iterations,
         seed=f.seed,
         tolerance_mm=f.tolerance_mm,

@@ -32,6 +32,7 @@ __all__ = [
     "ScenarioFile",
     "TemplateTable",
     "TrackerTable",
+    "VaryTable",
     "WorldTable",
     "validate",
 ]
@@ -272,6 +273,27 @@ class WorldTable(_Table):
     mujoco: dict[str, Any] | None = None
 
 
+class VaryTable(_Table):
+    """``[vary]``: what each run's seed draws, so that runs over seeds are different experiments.
+
+    Every arm's desired patch is moved by up to ``desired_position_m`` along each world axis
+    (uniform) and turned about a uniformly random axis by up to ``desired_rotation_deg``
+    (uniform in angle); the world's β is drawn log-uniformly in ``true_bending`` = [lo, hi].
+    Nothing is drawn by default. See :mod:`shapeservo.sim.vary`.
+    """
+
+    desired_position_m: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    desired_rotation_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 0.0
+    true_bending: Annotated[list[Bending], Field(min_length=2, max_length=2)] | None = None
+
+    @field_validator("true_bending")
+    @classmethod
+    def _range(cls, b: list[float] | None) -> list[float] | None:
+        if b is not None and b[0] > b[1]:
+            raise ValueError("must be [lo, hi] with lo <= hi")
+        return b
+
+
 class ScenarioFile(_Table):
     """The whole file: top-level keys and every table."""
 
@@ -290,6 +312,7 @@ class ScenarioFile(_Table):
     control: ControlTable = ControlTable()
     tracker: TrackerTable = TrackerTable()
     world: WorldTable = WorldTable()
+    vary: VaryTable = VaryTable()
 
 
 def _key(loc: tuple[int | str, ...]) -> str:

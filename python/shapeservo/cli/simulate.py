@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -73,6 +74,14 @@ def run(args: argparse.Namespace) -> int:
         f"{result.loop_ms_median:.2f} ms (tracking {result.tracking_ms_median:.2f}, control "
         f"{result.control_ms_median:.2f}, IK {result.ik_ms_median:.2f})"
     )
+    if result.varied is not None:
+        v = result.varied
+        moved = ", ".join(
+            f"{name} moved {math.hypot(*v['desired_offset_m'][name]) * 1000:.1f} mm and turned "
+            f"{v['desired_turn_deg'][name]:.1f} deg"
+            for name in v["desired_offset_m"]
+        )
+        print(f"[vary] drew (draw {v['attempt']}): world beta {v['true_bending']:.3f}; desired patches: {moved}")
     if result.detected_per_iteration:
         det = sorted(result.detected_per_iteration)
         print(

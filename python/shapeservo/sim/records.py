@@ -94,6 +94,7 @@ class ServoResult:
     desired_alternative_px: float = float("nan")
     desired_branch_swapped: bool = False
     desired_branch_distance_mm: float = float("nan")
+    varied: dict[str, Any] | None = None  # what the seed drew ([vary], shapeservo.sim.vary); None: nothing
     trajectory: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     records: list[IterationRecord] = field(default_factory=list, repr=False)
 

@@ -91,6 +91,10 @@ def simulate(
     the run goes on; a non-finite one stops it. ``out_dir`` is checked before the run: an existing
     non-empty folder is refused unless ``overwrite``.
 
+    ``seed`` draws the noise and the matches, and with a ``[vary]`` table the run's conditions too
+    (:mod:`shapeservo.sim.vary`: the desired patch poses, the world's β; ``result.varied`` says what
+    was drawn). ``setup`` (a prebuilt :class:`~shapeservo.sim.setup.ServoSetup`) is refused then.
+
     ``recorder`` (:mod:`shapeservo.viz`: a Rerun recording, a video) is started before the first
     iteration, given one frame per completed iteration and closed when the loop ends.
     """
@@ -105,9 +109,23 @@ def simulate(
         raise InputError(f"perception = {perception!r} must be 'synthetic' or 'images'")
     if out_dir is not None:
         check_output(out_dir, overwrite=overwrite)
-    st = build_setup(s) if setup is None else setup
+    drawn = None
+    if setup is not None:
+        if s.vary.active:
+            raise InputError(
+                "setup= is given, but the scenario draws its conditions per seed ([vary]): pass the scenario alone"
+            )
+        st = setup
+    elif s.vary.active:
+        from shapeservo.sim.vary import varied_setup
+
+        st, drawn = varied_setup(s, seed)
+    else:
+        st = build_setup(s)
     view = make_perception(st, perception, detection_jitter_px=detection_jitter_px)
     result = _run(st, seed, n_iter, view, progress, recorder)
+    if drawn is not None:
+        result.varied = drawn.summary()
     if out_dir is not None:
         from shapeservo.sim.outputs import write_outputs
 

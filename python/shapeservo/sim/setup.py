@@ -11,7 +11,7 @@ from shapeservo import _core
 from shapeservo._validate import FloatArray, IntArray
 from shapeservo.camera import Camera
 from shapeservo.control import Patch
-from shapeservo.errors import InputError, ShapeServoError
+from shapeservo.errors import InputError, ShapeServoError, UnreachableError
 from shapeservo.goal import template_of
 from shapeservo.robots import Arm
 from shapeservo.scenario import ConfigSpec, Scenario
@@ -152,7 +152,7 @@ def _solve_configs(s: Scenario, arms: list[Arm]) -> dict[str, list[FloatArray]]:
                 seed = arm.q_neutral
             res = arm.ik(target, seed, max_iters=2000, tol_m=IK_TOL_M, tol_rad=IK_TOL_RAD)
             if not res.success:
-                raise InputError(
+                raise UnreachableError(
                     f"{which}.patches.{a.name}: arm {a.name!r} cannot reach this pose ({res.reason}; residual "
                     f"{res.position_error_m * 1000:.1f} mm, {np.degrees(res.rotation_error_rad):.2f} deg)"
                 )
@@ -165,7 +165,8 @@ def build_setup(s: Scenario) -> ServoSetup:
     """Builds the templates, camera, arms, true initial and desired shapes; checks reachability.
 
     Raises:
-        ShapeServoError: an arm cannot reach its initial or desired pose, or the object leaves the view.
+        UnreachableError: an arm cannot reach its initial or desired pose.
+        ShapeServoError: the object leaves the view, or another check fails.
     """
     true_t, model_t = _templates(s)
     camera = Camera(s.camera_K, size=s.image_size)

@@ -1,0 +1,144 @@
+"""What a run's seed draws besides the noise: the conditions of ``[vary]``.
+
+Without ``[vary]`` the seed draws only the pixel noise and which particles are matched; the
+controller drives each gripper to the pose that the desired shape fixes, so every seed of a
+scenario follows one path and a sweep over seeds repeats one experiment. With ``[vary]`` each
+seed is its own experiment:
+
+* every arm's desired patch pose ``world_from_patch`` is moved by δ, each component uniform in
+  [-a, a] (``desired_position_m`` = a, world axes), and turned about its own centre by a rotation
+  of a uniformly random axis and an angle uniform in [0, θ] (``desired_rotation_deg`` = θ),
+  applied in the world frame: ``world_from_patch' = [R_δ R | p + δ]``;
+* the world's β (``template.true_bending``) is drawn log-uniformly in ``true_bending`` = [lo, hi]
+  (the model's β, ``template.model_bending``, is left as it is: the study is of a model β
+  against a true β it does not know).
+
+Fixed patches and the initial configuration are not moved. The desired shape is then the world's
+equilibrium with the grippers at the drawn poses, as for a scenario written with them. A draw is
+drawn again, up to :data:`MAX_DRAWS` times, when the cell cannot realise it: when two held patches
+would pull particles of the sheet further apart than they are at rest (:func:`overstretch_m`: an
+inextensible sheet cannot be stretched, though the PBD world would settle somewhere), or when an
+arm cannot reach its drawn pose (:class:`~shapeservo.errors.UnreachableError` from the set-up's
+inverse kinematics). The draws come from their own stream
+(``default_rng([seed, VARY_STREAM])``), apart from the noise's (``default_rng(seed)``): a run's
+noise is the same with and without ``[vary]``, and a run depends only on its scenario and seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from shapeservo._validate import FloatArray
+from shapeservo.errors import InputError, UnreachableError
+from shapeservo.scenario import Scenario
+
+__all__ = ["MAX_DRAWS", "VARY_STREAM", "Draw", "draw", "overstretch_m", "varied_setup"]
+
+#: The second word of the draws' seed sequence (``[seed, VARY_STREAM]``); the noise uses ``seed`` alone.
+VARY_STREAM = 0x76617279  # "vary"
+#: Draws of one seed tried before its conditions are refused as out of reach.
+MAX_DRAWS = 20
+#: How much a draw may stretch the sheet (:func:`overstretch_m`, m) before it is drawn again: rounding only.
+STRETCH_TOL_M = 1e-9
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One seed's conditions: the scenario they give and what was drawn (world frame, metres, degrees)."""
+
+    scenario: Scenario
+    attempt: int  # 1: the first draw was reachable
+    true_bending: float
+    desired_offset_m: dict[str, list[float]]
+    desired_turn_deg: dict[str, float]
+    desired_turn_axis: dict[str, list[float]]
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON-able record (``result.json``'s ``varied``)."""
+        return {
+            "attempt": self.attempt,
+            "true_bending": self.true_bending,
+            "desired_offset_m": self.desired_offset_m,
+            "desired_turn_deg": self.desired_turn_deg,
+            "desired_turn_axis": self.desired_turn_axis,
+        }
+
+
+def draw(s: Scenario, rng: np.random.Generator, *, attempt: int = 1) -> Draw:
+    """One draw of ``s.vary`` from ``rng``: the scenario with the drawn desired poses and β (module docs)."""
+    v = s.vary
+    patches = dict(s.desired.patches)
+    offsets: dict[str, list[float]] = {}
+    turns: dict[str, float] = {}
+    axes: dict[str, list[float]] = {}
+    for arm in s.arms:  # in the scenario's order: the draws of a seed do not depend on anything else
+        delta = rng.uniform(-v.desired_position_m, v.desired_position_m, 3)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = float(rng.uniform(0.0, np.radians(v.desired_rotation_deg)))
+        t = patches[arm.name].copy()
+        t[:3, :3] = pin.exp3(angle * axis) @ t[:3, :3]
+        t[:3, 3] += delta
+        patches[arm.name] = t
+        offsets[arm.name], turns[arm.name], axes[arm.name] = delta.tolist(), float(np.degrees(angle)), axis.tolist()
+    beta = s.template.true_bending
+    if v.true_bending is not None:
+        lo, hi = v.true_bending
+        beta = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    drawn = replace(s, desired=replace(s.desired, patches=patches), template=replace(s.template, true_bending=beta))
+    return Draw(drawn, attempt, beta, offsets, turns, axes)
+
+
+def overstretch_m(s: Scenario, rest: FloatArray) -> float:
+    """How much further apart (m) the desired patch poses hold two particles of different patches than the
+    rest shape ``rest`` has them, at most (<= 0: none is stretched).
+
+    The rest distance bounds the distance of two points of an inextensible sheet in every shape where the
+    rest shape is flat and convex (there it is their geodesic distance); elsewhere it is conservative.
+    """
+    held = [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]
+    placed = []
+    for name, patch in held:
+        idx = np.array(patch, dtype=np.int64)
+        t = s.desired.patches[name]
+        placed.append((idx, (rest[idx] - rest[idx].mean(axis=0)) @ t[:3, :3].T + t[:3, 3]))
+    worst = -np.inf
+    for i, (ia, xa) in enumerate(placed):
+        for ib, xb in placed[i + 1 :]:
+            now = np.linalg.norm(xa[:, None, :] - xb[None, :, :], axis=2)
+            at_rest = np.linalg.norm(rest[ia][:, None, :] - rest[ib][None, :, :], axis=2)
+            worst = max(worst, float((now - at_rest).max()))
+    return worst
+
+
+def varied_setup(s: Scenario, seed: int) -> tuple[Any, Draw]:
+    """The set-up of seed ``seed``'s draw (a :class:`~shapeservo.sim.setup.ServoSetup`) and the draw.
+
+    Raises:
+        InputError: :data:`MAX_DRAWS` draws in a row stretched the sheet or were out of an arm's reach.
+    """
+    from shapeservo.goal import template_of
+    from shapeservo.sim.setup import build_setup
+
+    rest = template_of(s.template, s.template.true_bending).rest
+    rng = np.random.default_rng([seed, VARY_STREAM])
+    last = ""
+    for attempt in range(1, MAX_DRAWS + 1):
+        d = draw(s, rng, attempt=attempt)
+        stretch = overstretch_m(d.scenario, rest)
+        if stretch > STRETCH_TOL_M:
+            last = f"the desired patches would stretch the sheet by {stretch * 1000:.1f} mm"
+            continue
+        try:
+            return build_setup(d.scenario), d
+        except UnreachableError as exc:
+            last = str(exc)
+    raise InputError(
+        f"vary: {MAX_DRAWS} draws of seed {seed} were all out of reach or stretched the sheet (the last: {last}); "
+        f"lower vary.desired_position_m = {s.vary.desired_position_m:g} or vary.desired_rotation_deg = "
+        f"{s.vary.desired_rotation_deg:g}"
+    )

@@ -1,0 +1,158 @@
+"""``[vary]``: what a run's seed draws besides the noise (the desired patch poses, the world's β).
+
+Checked: nothing is drawn by default; the draws stay in their bounds, follow their laws and depend
+on the seed alone; a varied run records its draw and its desired shape is the drawn scenario's;
+draws the cell cannot realise are drawn again; seeds of a varied sweep are different experiments;
+bad values are refused naming the key.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import rotation_angle
+from shapeservo.errors import InputError, UnreachableError
+from shapeservo.goal import template_of
+from shapeservo.scenario import load_scenario
+from shapeservo.servo import simulate
+from shapeservo.sim.setup import build_setup
+from shapeservo.sim.vary import MAX_DRAWS, VARY_STREAM, draw, overstretch_m, varied_setup
+from shapeservo.sweep import sweep
+
+VARY = {"desired_position_m": 0.02, "desired_rotation_deg": 10.0, "true_bending": [0.3, 1.0]}
+
+
+def varied(name: str = "a4-sheet", **vary: object) -> object:
+    return load_scenario(name, overrides={"vary": vary or VARY})
+
+
+def test_nothing_is_drawn_by_default_nor_by_zero_bounds() -> None:
+    for name in ("a4-sheet", "panda-sheet", "shoe-sole"):
+        assert not load_scenario(name).vary.active
+    assert not varied(desired_position_m=0.0, desired_rotation_deg=0.0).vary.active
+    assert not varied(true_bending=[0.5, 0.5]).vary.active  # a range of one value
+    assert varied(desired_rotation_deg=1.0).vary.active
+
+
+def test_draws_stay_in_their_bounds_follow_their_laws_and_depend_on_the_seed_alone() -> None:
+    s = varied()
+    a, theta = VARY["desired_position_m"], np.radians(VARY["desired_rotation_deg"])
+    deltas, angles, betas = [], [], []
+    for seed in range(400):
+        d = draw(s, np.random.default_rng([seed, VARY_STREAM]))
+        again = draw(s, np.random.default_rng([seed, VARY_STREAM]))
+        assert d.summary() == again.summary()
+        for arm in s.arms:
+            before, after = s.desired.patches[arm.name], d.scenario.desired.patches[arm.name]
+            delta = after[:3, 3] - before[:3, 3]
+            turn = after[:3, :3] @ before[:3, :3].T
+            assert np.all(np.abs(delta) <= a) and np.allclose(delta, d.desired_offset_m[arm.name], atol=1e-15)
+            assert rotation_angle(turn) == pytest.approx(np.radians(d.desired_turn_deg[arm.name]), abs=1e-9)
+            assert rotation_angle(turn) <= theta + 1e-12
+            np.testing.assert_allclose(turn @ d.desired_turn_axis[arm.name], d.desired_turn_axis[arm.name], atol=1e-12)
+            deltas.append(delta)
+            angles.append(rotation_angle(turn))
+        assert 0.3 <= d.true_bending <= 1.0 and d.scenario.template.true_bending == d.true_bending
+        assert d.scenario.template.model_bending == s.template.model_bending  # the model's β is not drawn
+        assert d.scenario.initial.patches.keys() == s.initial.patches.keys()
+        for name, t in s.initial.patches.items():
+            np.testing.assert_array_equal(d.scenario.initial.patches[name], t)
+        betas.append(d.true_bending)
+    deltas_arr = np.array(deltas)  # 800 draws of U(-a, a)^3: mean 0 (sd a/sqrt(3*800)), var a^2/3
+    assert np.abs(deltas_arr.mean(axis=0)).max() < 4 * a / np.sqrt(3 * 800)
+    assert deltas_arr.var(axis=0) == pytest.approx(np.full(3, a * a / 3), rel=0.15)
+    assert np.mean(angles) == pytest.approx(theta / 2, rel=0.08)  # U(0, theta)
+    log_b = np.log(betas)  # log-uniform: log beta ~ U(log 0.3, 0)
+    assert log_b.mean() == pytest.approx(np.log(0.3) / 2, rel=0.08)
+    first = [draw(s, np.random.default_rng([k, VARY_STREAM])).true_bending for k in range(20)]
+    assert len(set(first)) == 20  # different seeds, different draws
+
+
+def test_a_varied_run_records_its_draw_and_servos_toward_the_drawn_desired_shape() -> None:
+    s = varied()
+    st, d = varied_setup(s, 7)
+    np.testing.assert_array_equal(st.desired_shape, build_setup(d.scenario).desired_shape)
+    nominal = build_setup(load_scenario("a4-sheet")).desired_shape
+    assert np.linalg.norm(st.desired_shape - nominal, axis=1).max() > 0.005  # a different goal
+    r = simulate(s, seed=7, iterations=200)
+    assert r.varied == d.summary() and json.loads(json.dumps(r.to_dict()))["varied"] == d.summary()
+    assert r.converged and r.final_max_servo_error_mm <= s.tolerance_mm
+    assert r.initial_max_servo_error_mm == pytest.approx(
+        np.linalg.norm(st.initial_shape - st.desired_shape, axis=1).max() * 1000
+    )
+    assert simulate("a4-sheet", seed=7, iterations=1).varied is None
+
+
+def test_draws_the_cell_cannot_realise_are_drawn_again() -> None:
+    s = varied(desired_position_m=0.1)
+    rest = template_of(s.template, 1.0).rest
+    assert overstretch_m(load_scenario("a4-sheet"), rest) < -0.05  # the built-in holds the sheet 54 mm slack
+    redrawn = 0
+    for seed in range(20):
+        _, d = varied_setup(s, seed)
+        assert overstretch_m(d.scenario, rest) <= 1e-9
+        rng = np.random.default_rng([seed, VARY_STREAM])
+        tried = [draw(s, rng, attempt=k + 1) for k in range(d.attempt)]
+        assert tried[-1].summary() == d.summary()  # the accepted draw is the seed's first realisable one
+        for bad in tried[:-1]:
+            stretched = overstretch_m(bad.scenario, rest) > 1e-9
+            if not stretched:
+                with pytest.raises(UnreachableError):
+                    build_setup(bad.scenario)
+        redrawn += d.attempt > 1
+    assert redrawn >= 5  # measured: 10 of these 20 seeds needed 2 to 5 draws
+    with pytest.raises(InputError, match=rf"vary: {MAX_DRAWS} draws of seed 0 were all out of reach or stretched"):
+        simulate(varied(desired_position_m=1.0), seed=0, iterations=1)
+
+
+def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -> None:
+    sets = ["iterations=60", "vary.true_bending=[0.3, 1.0]", "vary.desired_position_m=0.0,0.02"]
+    summary = sweep("a4-sheet", seeds="0-3", sets=sets, out=tmp_path / "s", workers=1, progress=False)
+    rows = {r.combination: r for r in summary.rows}
+    files = sorted((tmp_path / "s").glob("runs/*/*/result.json"))
+    assert len(files) == 8
+    for f in files:
+        d = json.loads(f.read_text())
+        assert d["varied"]["true_bending"] == pytest.approx(
+            draw(varied(**{"true_bending": [0.3, 1.0]}), np.random.default_rng([d["seed"], VARY_STREAM])).true_bending
+        )
+    for label, row in rows.items():
+        assert row.distinct_paths == 4, label
+
+
+@pytest.mark.parametrize(
+    ("vary", "message"),
+    [
+        ({"desired_position_m": -0.01}, "vary.desired_position_m = -0.01 is out of range: must be >= 0"),
+        ({"desired_rotation_deg": 200.0}, "vary.desired_rotation_deg = 200.0 is out of range: must be <= 180"),
+        ({"true_bending": [1.0, 0.5]}, "vary.true_bending = [1.0, 0.5] must be [lo, hi] with lo <= hi"),
+        ({"true_bending": [0.5, 2.0]}, "vary.true_bending[1] = 2.0 is out of range: must be <= 1"),
+        ({"true_bending": [0.5]}, "vary.true_bending = [0.5] has the wrong length"),
+        ({"position": 0.1}, "unknown key vary.position"),
+        ({"desired_position_m": "1 cm"}, "vary.desired_position_m = '1 cm' must be a number"),
+    ],
+)
+def test_bad_values_are_refused_naming_the_key(vary: dict[str, object], message: str) -> None:
+    with pytest.raises(InputError, match=re.escape(message)):
+        load_scenario("a4-sheet", overrides={"vary": vary})
+
+
+def test_what_cannot_be_varied_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"vary.true_bending draws the PBD world's β, but world.engine = 'mujoco'"):
+        load_scenario("a4-sheet-mujoco", overrides={"vary": {"true_bending": [0.5, 1.0]}})
+    assert load_scenario("a4-sheet-mujoco", overrides={"vary": {"desired_position_m": 0.01}}).vary.active
+    st = build_setup(load_scenario("a4-sheet"))
+    w = st.scenario.world_from_camera
+    np.savez(tmp_path / "goal.npz", shape=st.desired_shape @ w[:3, :3].T + w[:3, 3])
+    text = (resources.files("shapeservo") / "scenarios" / "a4-sheet.toml").read_text()
+    text = text[: text.index("[desired]")] + '[desired]\nshape = "goal.npz"\n\n[vary]\ndesired_rotation_deg = 5.0\n'
+    (tmp_path / "goal.toml").write_text(text)
+    with pytest.raises(InputError, match=r"\[desired\] is a goal shape \(desired.shape\)"):
+        load_scenario(tmp_path / "goal.toml")
+    with pytest.raises(InputError, match=r"setup= is given, but the scenario draws its conditions per seed"):
+        simulate(varied(), seed=0, setup=st, iterations=1)
