@@ -157,8 +157,10 @@ def check_outputs(command: str, cwd: Path) -> None:
         assert a.record is None or (cwd / a.record).stat().st_size > 1000
     elif a.command == "sweep":
         rows = _json(cwd / a.out / "summary.json")["rows"]
-        assert [r["combination"] for r in rows] == ["noise.sigma_px=0", "noise.sigma_px=3"]
+        vary = " vary.desired_position_m=0.02"
+        assert [r["combination"] for r in rows] == [f"noise.sigma_px=0{vary}", f"noise.sigma_px=3{vary}"]
         assert [r["runs"] for r in rows] == [2, 2] and all(r["successes"] == 2 for r in rows)  # seeds 0-1
+        assert all(r["distinct_paths"] == 2 for r in rows)  # [vary]: each seed its own goal
     elif a.command == "make-template":
         assert all((cwd / f"{a.out}.{ext}").stat().st_size > 0 for ext in ("npz", "json", "png", "pdf"))
     elif a.command == "calibrate":
