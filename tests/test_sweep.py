@@ -6,6 +6,7 @@ The sweeps here run the real a4-sheet loop, cut to a few dozen iterations, on a 
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -333,3 +334,16 @@ def test_crash_and_timeout_are_recorded_and_the_sweep_goes_on(tmp_path) -> None:
     row = summary.rows[0]
     assert row.runs == 5 and {f["seed"] for f in row.failures} >= {1, 2, 3}
     assert row.failure_counts["crash"] == 2 and row.failure_counts["timeout"] == 1
+    with (out / "runs.csv").open(newline="") as fh:  # runs without a result have their row too
+        table = {int(r["seed"]): r for r in csv.DictReader(fh)}
+    assert sorted(table) == [0, 1, 2, 3, 4]
+    for seed, line in table.items():
+        block = sweep_blocks[seed]
+        assert (line["status"], line["reason"], line["message"]) == (
+            block["status"],
+            block["reason"] or "",
+            block["message"],
+        )
+        assert line["set.iterations"] == "10" and line["folder"] == f"runs/iterations=10/seed-{seed}"
+        assert (line["final_max_servo_error_mm"] == "") == (block["reason"] in ("crash", "timeout"))
+        assert line["varied.attempt"] == ""  # no [vary]

@@ -8,6 +8,7 @@ bad values are refused naming the key.
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 from importlib import resources
@@ -123,6 +124,18 @@ def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -
         )
     for label, row in rows.items():
         assert row.distinct_paths == 4, label
+    with (tmp_path / "s" / "runs.csv").open(newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert len(table) == 8
+    for line in table:  # one row a run: its combination's values and its draw, as its result.json says
+        d = json.loads((tmp_path / "s" / line["folder"] / "result.json").read_text())
+        assert float(line["varied.true_bending"]) == d["varied"]["true_bending"]
+        assert line["set.vary.desired_position_m"] in ("0.0", "0.02") and line["status"] == d["sweep"]["status"]
+        assert float(line["final_max_servo_error_mm"]) == d["final_max_servo_error_mm"]
+        for arm in ("left", "right"):
+            offset = np.linalg.norm(d["varied"]["desired_offset_m"][arm]) * 1000
+            assert float(line[f"varied.offset_mm.{arm}"]) == pytest.approx(offset, rel=1e-12)
+            assert float(line[f"varied.turn_deg.{arm}"]) == d["varied"]["desired_turn_deg"][arm] == 0.0
 
 
 @pytest.mark.parametrize(

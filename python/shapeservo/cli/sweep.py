@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
                 + (f"; failed: {fails}" if fails else "")
             )
     print(
-        f"wrote {args.out}/summary.json, summary.csv, summary.md, sweep.png", file=sys.stderr if args.markdown else None
+        f"wrote {args.out}/summary.json, summary.csv, summary.md, runs.csv, sweep.png",
+        file=sys.stderr if args.markdown else None,
     )
     return 0

@@ -30,7 +30,7 @@ from shapeservo.sweep.spec import (
     read_scenario,
     run_folder,
 )
-from shapeservo.sweep.summary import Layout, SweepSummary, summarise
+from shapeservo.sweep.summary import Layout, SweepSummary, summarise, write_runs_csv
 
 if TYPE_CHECKING:
     from shapeservo.sweep.drawer import Drawer
@@ -270,7 +270,7 @@ def _full(
 def write_summary(
     out: Path, source: ScenarioSource, specs: Sequence[RunSpec], *, drawer: Drawer | None = None
 ) -> SweepSummary:
-    """Reads every run's result.json back and writes summary.json, summary.csv, summary.md and sweep.png
+    """Reads every run's result.json back and writes summary.json, summary.csv, summary.md, runs.csv and sweep.png
     (unless they hold this summary already; the figure through ``drawer`` if given), then records what
     they were made from (``.summary-inputs.json``)."""
     from shapeservo.sweep.plots import draw, error_curves
@@ -287,6 +287,7 @@ def write_summary(
     summary = summarise(source.source, sorted({s.seed for s in specs}), ordered)
     if not _unchanged(out, summary):  # a resumed, finished sweep recomputes nothing, the figure included
         summary.write(out)
+        write_runs_csv(out, ordered, {(s.combination.label, s.seed): s.folder for s in specs})
         curves = {label: error_curves(ordered, label) for label in labels}
         (drawer.draw if drawer is not None else draw)(summary, curves, out / "sweep.png")
     write_manifest(out, [s.folder for s in specs])

@@ -27,7 +27,7 @@ __all__ = ["MANIFEST", "OUTPUTS", "finished_summary", "write_manifest"]
 #: the record of what the last summary was made from (hidden: it is bookkeeping, not a result)
 MANIFEST = ".summary-inputs.json"
 #: the files the summary step writes
-OUTPUTS = ("summary.json", "summary.csv", "summary.md", "sweep.png")
+OUTPUTS = ("summary.json", "summary.csv", "summary.md", "runs.csv", "sweep.png")
 
 
 def _signature(path: Path) -> list[int] | None:

@@ -23,7 +23,7 @@ from typing import Any
 
 from shapeservo._io import atomic_file, write_json
 
-__all__ = ["CombinationSummary", "Layout", "SweepSummary", "summarise", "wilson_interval"]
+__all__ = ["CombinationSummary", "Layout", "SweepSummary", "run_rows", "summarise", "wilson_interval", "write_runs_csv"]
 
 _Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal distribution
 
@@ -202,3 +202,56 @@ def summarise_combination(label: str, runs: Sequence[tuple[int, Mapping[str, Any
 def summarise(scenario: str, seeds: Sequence[int], records: Records) -> SweepSummary:
     """The summary of every combination, in the order of ``records``."""
     return SweepSummary(scenario, list(seeds), [summarise_combination(k, v) for k, v in records.items()])
+
+
+#: runs.csv's columns before the combination's keys and the draws (``[vary]``)
+_RUN_COLUMNS = (
+    "combination",
+    "seed",
+    "status",
+    "reason",
+    "final_max_servo_error_mm",
+    "initial_max_servo_error_mm",
+    "iterations",
+    "loop_ms_median",
+    "cpu_s",
+)
+
+
+def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[list[str], list[list[Any]]]:
+    """runs.csv's header and rows: one run a row (``folders``: its folder by combination and seed), its
+    combination's values (columns ``set.KEY``) and what it drew ([vary]).
+
+    The draw's columns: ``varied.attempt``, ``varied.true_bending`` and, per arm, ``varied.offset_mm.ARM``
+    (the length of its desired patch's offset) and ``varied.turn_deg.ARM``; empty for a run without a
+    draw (no ``[vary]``, or a crash before one).
+    """
+    runs = [(label, seed, d) for label, rs in records.items() for seed, d in rs]
+    keys = list(dict.fromkeys(k for _, _, d in runs for k in d["sweep"]["assignments"]))
+    arms = list(dict.fromkeys(a for _, _, d in runs for a in (d.get("varied") or {}).get("desired_offset_m", {})))
+    drawn = ["varied.attempt", "varied.true_bending"]
+    drawn += [f"varied.{what}.{arm}" for arm in arms for what in ("offset_mm", "turn_deg")]
+    header = [*_RUN_COLUMNS[:2], *(f"set.{k}" for k in keys), *_RUN_COLUMNS[2:], *drawn, "message", "folder"]
+    rows = []
+    for label, seed, d in runs:
+        meta, v = d["sweep"], d.get("varied") or {}
+        row = [label, seed, *(meta["assignments"].get(k, "") for k in keys), meta["status"], meta["reason"] or ""]
+        row += [d.get(k, "") for k in _RUN_COLUMNS[4:8]] + [meta.get("cpu_s", "")]
+        row += [v.get("attempt", ""), v.get("true_bending", "")]
+        for arm in arms:
+            offset = v.get("desired_offset_m", {}).get(arm)
+            row += [
+                "" if offset is None else 1000.0 * math.sqrt(sum(x * x for x in offset)),
+                v.get("desired_turn_deg", {}).get(arm, ""),
+            ]
+        rows.append([*row, meta["message"], folders[label, seed]])
+    return header, rows
+
+
+def write_runs_csv(out_dir: Path, records: Records, folders: Mapping[tuple[str, int], str]) -> None:
+    """runs.csv in ``out_dir`` (replaced atomically): :func:`run_rows`."""
+    header, rows = run_rows(records, folders)
+    with atomic_file(out_dir / "runs.csv", overwrite=True) as tmp, tmp.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(["" if x is None else x for x in row] for row in rows)
