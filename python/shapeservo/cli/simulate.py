@@ -15,7 +15,9 @@ EXAMPLE = "shapeservo simulate a4-sheet --seed 3 --out runs/a4 --record runs/a4.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="built-in name (a4-sheet, shoe-sole, panda-sheet) or FILE.toml")
+    p.add_argument(
+        "scenario", help="a built-in name (a4-sheet, shoe-sole, panda-sheet, a4-sheet-mujoco, ...) or FILE.toml"
+    )
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the scenario's)")
     p.add_argument(

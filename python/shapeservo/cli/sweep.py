@@ -12,7 +12,9 @@ EXAMPLE = "shapeservo sweep a4-sheet --seeds 0-99 --set noise.sigma_px=0,3 --out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="built-in name (a4-sheet, shoe-sole, panda-sheet) or FILE.toml")
+    p.add_argument(
+        "scenario", help="a built-in name (a4-sheet, shoe-sole, panda-sheet, a4-sheet-mujoco, ...) or FILE.toml"
+    )
     p.add_argument("--seeds", required=True, help="seeds: N, A-B (inclusive) or a comma list of them, e.g. 0-99")
     p.add_argument(
         "--set",
@@ -20,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=V1,V2",
-        help="sweep a scenario key over TOML values (repeat for a grid), e.g. control.lam=0.2,0.3",
+        help="sweep a scenario key over TOML values (repeat for a grid), e.g. control.lam=0.2,0.3; "
+        "vary.desired_position_m=0.02 makes each seed draw its own goal ([vary])",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="the study folder (created; given again: resumed)")
     p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the cores)")
