@@ -11,6 +11,8 @@ from __future__ import annotations
 import csv
 import json
 import re
+import subprocess
+import sys
 from importlib import resources
 from pathlib import Path
 
@@ -169,3 +171,54 @@ def test_what_cannot_be_varied_is_refused(tmp_path: Path) -> None:
         load_scenario(tmp_path / "goal.toml")
     with pytest.raises(InputError, match=r"setup= is given, but the scenario draws its conditions per seed"):
         simulate(varied(), seed=0, setup=st, iterations=1)
+
+
+def test_simulate_prints_the_draw_and_refuses_a_bad_vary_in_one_line(tmp_path: Path) -> None:
+    text = (resources.files("shapeservo") / "scenarios" / "a4-sheet.toml").read_text()
+    (tmp_path / "v.toml").write_text(text + "\n[vary]\ndesired_position_m = 0.02\ntrue_bending = [0.3, 1.0]\n")
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shapeservo",
+            "simulate",
+            str(tmp_path / "v.toml"),
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert p.returncode == 0, p.stderr
+    v = json.loads((out / "result.json").read_text())["varied"]
+    assert (
+        v
+        == draw(
+            varied(desired_position_m=0.02, true_bending=[0.3, 1.0]), np.random.default_rng([5, VARY_STREAM])
+        ).summary()
+    )
+    shown = re.search(
+        r"\[vary\] drew \(draw 1\): world beta ([0-9.]+); desired patches: left moved ([0-9.]+) mm", p.stdout
+    )
+    assert shown is not None, p.stdout
+    assert float(shown[1]) == pytest.approx(v["true_bending"], abs=5e-4)
+    assert float(shown[2]) == pytest.approx(np.linalg.norm(v["desired_offset_m"]["left"]) * 1000, abs=0.05)
+    (tmp_path / "bad.toml").write_text(text + "\n[vary]\ndesired_position_m = -1.0\n")
+    bad = subprocess.run(
+        [sys.executable, "-m", "shapeservo", "simulate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "b")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
+    assert bad.stderr.strip().splitlines() == [
+        "shapeservo: error: vary.desired_position_m = -1.0 is out of range: must be >= 0.0"
+    ], bad.stderr
+    assert not (tmp_path / "b").exists()
