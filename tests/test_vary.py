@@ -54,10 +54,10 @@ def test_draws_stay_in_their_bounds_follow_their_laws_and_depend_on_the_seed_alo
             before, after = s.desired.patches[arm.name], d.scenario.desired.patches[arm.name]
             delta = after[:3, 3] - before[:3, 3]
             turn = after[:3, :3] @ before[:3, :3].T
-            assert np.all(np.abs(delta) <= a) and np.allclose(delta, d.desired_offset_m[arm.name], atol=1e-15)
-            assert rotation_angle(turn) == pytest.approx(np.radians(d.desired_turn_deg[arm.name]), abs=1e-9)
+            assert np.all(np.abs(delta) <= a) and np.allclose(delta, d.desired.offset_m[arm.name], atol=1e-15)
+            assert rotation_angle(turn) == pytest.approx(np.radians(d.desired.turn_deg[arm.name]), abs=1e-9)
             assert rotation_angle(turn) <= theta + 1e-12
-            np.testing.assert_allclose(turn @ d.desired_turn_axis[arm.name], d.desired_turn_axis[arm.name], atol=1e-12)
+            np.testing.assert_allclose(turn @ d.desired.turn_axis[arm.name], d.desired.turn_axis[arm.name], atol=1e-12)
             deltas.append(delta)
             angles.append(rotation_angle(turn))
         assert 0.3 <= d.true_bending <= 1.0 and d.scenario.template.true_bending == d.true_bending
@@ -74,6 +74,28 @@ def test_draws_stay_in_their_bounds_follow_their_laws_and_depend_on_the_seed_alo
     assert log_b.mean() == pytest.approx(np.log(0.3) / 2, rel=0.08)
     first = [draw(s, np.random.default_rng([k, VARY_STREAM])).true_bending for k in range(20)]
     assert len(set(first)) == 20  # different seeds, different draws
+
+
+def test_the_initial_poses_vary_after_the_rest_of_the_draw() -> None:
+    base, both = varied(), varied(**VARY, initial_position_m=0.01, initial_rotation_deg=5.0)
+    assert both.vary.active and varied(initial_rotation_deg=1.0).vary.active
+    for seed in range(50):
+        d0 = draw(base, np.random.default_rng([seed, VARY_STREAM]))
+        d1 = draw(both, np.random.default_rng([seed, VARY_STREAM]))
+        assert d0.initial is None and d1.initial is not None
+        summary0, summary1 = d0.summary(), d1.summary()
+        assert {k: summary1[k] for k in summary0} == summary0  # the desired poses and beta as without it
+        for arm in both.arms:
+            before, after = both.initial.patches[arm.name], d1.scenario.initial.patches[arm.name]
+            assert np.all(np.abs(after[:3, 3] - before[:3, 3]) <= 0.01)
+            assert rotation_angle(after[:3, :3] @ before[:3, :3].T) <= np.radians(5.0) + 1e-12
+            assert summary1["initial_offset_m"][arm.name] == pytest.approx(
+                list(after[:3, 3] - before[:3, 3]), abs=1e-15
+            )
+    st, d = varied_setup(both, 3)
+    nominal = build_setup(load_scenario("a4-sheet")).initial_shape
+    assert np.linalg.norm(st.initial_shape - nominal, axis=1).max() > 0.002  # a different start
+    assert st.initial_shape.shape == nominal.shape and d.initial is not None
 
 
 def test_a_varied_run_records_its_draw_and_servos_toward_the_drawn_desired_shape() -> None:
@@ -136,8 +158,8 @@ def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -
         assert float(line["final_max_servo_error_mm"]) == d["final_max_servo_error_mm"]
         for arm in ("left", "right"):
             offset = np.linalg.norm(d["varied"]["desired_offset_m"][arm]) * 1000
-            assert float(line[f"varied.offset_mm.{arm}"]) == pytest.approx(offset, rel=1e-12)
-            assert float(line[f"varied.turn_deg.{arm}"]) == d["varied"]["desired_turn_deg"][arm] == 0.0
+            assert float(line[f"varied.desired_offset_mm.{arm}"]) == pytest.approx(offset, rel=1e-12)
+            assert float(line[f"varied.desired_turn_deg.{arm}"]) == d["varied"]["desired_turn_deg"][arm] == 0.0
 
 
 @pytest.mark.parametrize(
@@ -148,6 +170,8 @@ def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -
         ({"true_bending": [1.0, 0.5]}, "vary.true_bending = [1.0, 0.5] must be [lo, hi] with lo <= hi"),
         ({"true_bending": [0.5, 2.0]}, "vary.true_bending[1] = 2.0 is out of range: must be <= 1"),
         ({"true_bending": [0.5]}, "vary.true_bending = [0.5] has the wrong length"),
+        ({"initial_position_m": -0.01}, "vary.initial_position_m = -0.01 is out of range: must be >= 0"),
+        ({"initial_rotation_deg": 181.0}, "vary.initial_rotation_deg = 181.0 is out of range: must be <= 180"),
         ({"position": 0.1}, "unknown key vary.position"),
         ({"desired_position_m": "1 cm"}, "vary.desired_position_m = '1 cm' must be a number"),
     ],

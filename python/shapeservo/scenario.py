@@ -23,7 +23,7 @@ in a configuration are found by IK from ``q_seed``.
 
 Seeds (``[vary]``): a run's seed draws the pixel noise and the matches; with ``[vary]`` it also
 draws the conditions, so that a study over seeds repeats different experiments rather than one:
-each arm's desired patch pose moved and turned within the given bounds, the world's β in a range
+each arm's desired (and initial) patch pose moved and turned within the given bounds, the world's β in a range
 (:mod:`shapeservo.sim.vary`). ``result.json`` records what was drawn.
 """
 
@@ -151,18 +151,22 @@ class WorldSpec:
 @dataclass(frozen=True)
 class VarySpec:
     """``[vary]``: what each run's seed draws (:mod:`shapeservo.sim.vary`): the arms' desired patch poses moved
-    by up to ``desired_position_m`` (m, per world axis) and turned by up to ``desired_rotation_deg``; the
-    world's β drawn log-uniformly in ``true_bending`` (``None``: the template's). Defaults: nothing drawn."""
+    by up to ``desired_position_m`` (m, per world axis) and turned by up to ``desired_rotation_deg``, the
+    initial ones by ``initial_position_m`` / ``initial_rotation_deg``; the world's β drawn log-uniformly in
+    ``true_bending`` (``None``: the template's). Defaults: nothing drawn."""
 
     desired_position_m: float = 0.0
     desired_rotation_deg: float = 0.0
     true_bending: tuple[float, float] | None = None
+    initial_position_m: float = 0.0
+    initial_rotation_deg: float = 0.0
 
     @property
     def active(self) -> bool:
         """Whether anything is drawn (a range of one value draws nothing)."""
         b = self.true_bending
-        return self.desired_position_m > 0 or self.desired_rotation_deg > 0 or (b is not None and b[0] < b[1])
+        moves = (self.desired_position_m, self.desired_rotation_deg, self.initial_position_m, self.initial_rotation_deg)
+        return any(m > 0 for m in moves) or (b is not None and b[0] < b[1])
 
 
 def _spec(cls: Any, table: Any) -> Any:
@@ -355,7 +359,7 @@ def _vary(f: ScenarioFile, world: WorldSpec) -> VarySpec:
             "from [world.mujoco]: sweep its keys with --set instead"
         )
     bending = None if v.true_bending is None else (v.true_bending[0], v.true_bending[1])
-    return VarySpec(v.desired_position_m, v.desired_rotation_deg, bending)
+    return VarySpec(v.desired_position_m, v.desired_rotation_deg, bending, v.initial_position_m, v.initial_rotation_deg)
 
 
 def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Path | None = None) -> Scenario:

@@ -278,12 +278,15 @@ class VaryTable(_Table):
 
     Every arm's desired patch is moved by up to ``desired_position_m`` along each world axis
     (uniform) and turned about a uniformly random axis by up to ``desired_rotation_deg``
-    (uniform in angle); the world's β is drawn log-uniformly in ``true_bending`` = [lo, hi].
+    (uniform in angle); ``initial_position_m`` and ``initial_rotation_deg`` do the same to the initial
+    patch poses; the world's β is drawn log-uniformly in ``true_bending`` = [lo, hi].
     Nothing is drawn by default. See :mod:`shapeservo.sim.vary`.
     """
 
     desired_position_m: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
     desired_rotation_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 0.0
+    initial_position_m: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    initial_rotation_deg: Annotated[float, Field(ge=0.0, le=180.0)] = 0.0
     true_bending: Annotated[list[Bending], Field(min_length=2, max_length=2)] | None = None
 
     @field_validator("true_bending")

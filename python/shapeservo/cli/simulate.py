@@ -78,12 +78,17 @@ def run(args: argparse.Namespace) -> int:
     )
     if result.varied is not None:
         v = result.varied
-        moved = ", ".join(
-            f"{name} moved {math.hypot(*v['desired_offset_m'][name]) * 1000:.1f} mm and turned "
-            f"{v['desired_turn_deg'][name]:.1f} deg"
-            for name in v["desired_offset_m"]
-        )
-        print(f"[vary] drew (draw {v['attempt']}): world beta {v['true_bending']:.3f}; desired patches: {moved}")
+        moves = [
+            f"{which} patches: "
+            + ", ".join(
+                f"{name} moved {math.hypot(*v[f'{which}_offset_m'][name]) * 1000:.1f} mm and turned "
+                f"{v[f'{which}_turn_deg'][name]:.1f} deg"
+                for name in v[f"{which}_offset_m"]
+            )
+            for which in ("desired", "initial")
+            if f"{which}_offset_m" in v
+        ]
+        print(f"[vary] drew (draw {v['attempt']}): world beta {v['true_bending']:.3f}; " + "; ".join(moves))
     if result.detected_per_iteration:
         det = sorted(result.detected_per_iteration)
         print(

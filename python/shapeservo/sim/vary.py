@@ -11,14 +11,16 @@ seed is its own experiment:
   applied in the world frame: ``world_from_patch' = [R_δ R | p + δ]``;
 * the world's β (``template.true_bending``) is drawn log-uniformly in ``true_bending`` = [lo, hi]
   (the model's β, ``template.model_bending``, is left as it is: the study is of a model β
-  against a true β it does not know).
+  against a true β it does not know);
+* with ``initial_position_m`` / ``initial_rotation_deg``, every arm's initial patch pose (where the
+  robot holds the sheet when the run starts) likewise.
 
-Fixed patches and the initial configuration are not moved. The desired shape is then the world's
+Fixed patches are not moved. The desired shape is then the world's
 equilibrium with the grippers at the drawn poses, as for a scenario written with them. A draw is
 drawn again, up to :data:`MAX_DRAWS` times, when the cell cannot realise it: when two held patches
-would pull particles of the sheet further apart than they are at rest (:func:`overstretch_m`: an
+would pull particles of the sheet further apart than they are at rest, in either configuration (:func:`overstretch_m`: an
 inextensible sheet cannot be stretched, though the PBD world would settle somewhere), or when an
-arm cannot reach its drawn pose (:class:`~shapeservo.errors.UnreachableError` from the set-up's
+arm cannot reach a drawn pose (:class:`~shapeservo.errors.UnreachableError` from the set-up's
 inverse kinematics). The draws come from their own stream
 (``default_rng([seed, VARY_STREAM])``), apart from the noise's (``default_rng(seed)``): a run's
 noise is the same with and without ``[vary]``, and a run depends only on its scenario and seed.
@@ -36,7 +38,7 @@ from shapeservo._validate import FloatArray
 from shapeservo.errors import InputError, UnreachableError
 from shapeservo.scenario import Scenario
 
-__all__ = ["MAX_DRAWS", "VARY_STREAM", "Draw", "draw", "overstretch_m", "varied_setup"]
+__all__ = ["MAX_DRAWS", "VARY_STREAM", "Draw", "Moves", "draw", "overstretch_m", "varied_setup"]
 
 #: The second word of the draws' seed sequence (``[seed, VARY_STREAM]``); the noise uses ``seed`` alone.
 VARY_STREAM = 0x76617279  # "vary"
@@ -47,71 +49,99 @@ STRETCH_TOL_M = 1e-9
 
 
 @dataclass(frozen=True)
+class Moves:
+    """What one configuration's draw did to each arm's patch (world frame): offset (m), turn (deg), axis."""
+
+    offset_m: dict[str, list[float]]
+    turn_deg: dict[str, float]
+    turn_axis: dict[str, list[float]]
+
+
+@dataclass(frozen=True)
 class Draw:
     """One seed's conditions: the scenario they give and what was drawn (world frame, metres, degrees)."""
 
     scenario: Scenario
-    attempt: int  # 1: the first draw was reachable
+    attempt: int  # 1: the first draw was realisable
     true_bending: float
-    desired_offset_m: dict[str, list[float]]
-    desired_turn_deg: dict[str, float]
-    desired_turn_axis: dict[str, list[float]]
+    desired: Moves
+    initial: Moves | None = None  # None: the initial configuration is not varied
 
     def summary(self) -> dict[str, Any]:
         """The JSON-able record (``result.json``'s ``varied``)."""
-        return {
-            "attempt": self.attempt,
-            "true_bending": self.true_bending,
-            "desired_offset_m": self.desired_offset_m,
-            "desired_turn_deg": self.desired_turn_deg,
-            "desired_turn_axis": self.desired_turn_axis,
-        }
+        out: dict[str, Any] = {"attempt": self.attempt, "true_bending": self.true_bending}
+        for which, moves in (("desired", self.desired), ("initial", self.initial)):
+            if moves is not None:
+                out[f"{which}_offset_m"] = moves.offset_m
+                out[f"{which}_turn_deg"] = moves.turn_deg
+                out[f"{which}_turn_axis"] = moves.turn_axis
+        return out
 
 
-def draw(s: Scenario, rng: np.random.Generator, *, attempt: int = 1) -> Draw:
-    """One draw of ``s.vary`` from ``rng``: the scenario with the drawn desired poses and β (module docs)."""
-    v = s.vary
-    patches = dict(s.desired.patches)
+def _move(
+    s: Scenario, patches: dict[str, FloatArray], rng: np.random.Generator, position_m: float, rotation_deg: float
+) -> tuple[dict[str, FloatArray], Moves]:
+    """Every arm's pose in ``patches`` moved by U(-a, a)³ and turned by U(0, θ) about a random axis."""
+    out = dict(patches)
     offsets: dict[str, list[float]] = {}
     turns: dict[str, float] = {}
     axes: dict[str, list[float]] = {}
     for arm in s.arms:  # in the scenario's order: the draws of a seed do not depend on anything else
-        delta = rng.uniform(-v.desired_position_m, v.desired_position_m, 3)
+        delta = rng.uniform(-position_m, position_m, 3)
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
-        angle = float(rng.uniform(0.0, np.radians(v.desired_rotation_deg)))
-        t = patches[arm.name].copy()
+        angle = float(rng.uniform(0.0, np.radians(rotation_deg)))
+        t = out[arm.name].copy()
         t[:3, :3] = pin.exp3(angle * axis) @ t[:3, :3]
         t[:3, 3] += delta
-        patches[arm.name] = t
+        out[arm.name] = t
         offsets[arm.name], turns[arm.name], axes[arm.name] = delta.tolist(), float(np.degrees(angle)), axis.tolist()
+    return out, Moves(offsets, turns, axes)
+
+
+def draw(s: Scenario, rng: np.random.Generator, *, attempt: int = 1) -> Draw:
+    """One draw of ``s.vary`` from ``rng``: the scenario with the drawn poses and β (module docs).
+
+    The order of the draws: the desired poses, β, then (only if ``[vary]`` moves it) the initial poses.
+    """
+    v = s.vary
+    desired, desired_moves = _move(s, s.desired.patches, rng, v.desired_position_m, v.desired_rotation_deg)
     beta = s.template.true_bending
     if v.true_bending is not None:
         lo, hi = v.true_bending
         beta = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-    drawn = replace(s, desired=replace(s.desired, patches=patches), template=replace(s.template, true_bending=beta))
-    return Draw(drawn, attempt, beta, offsets, turns, axes)
+    initial, initial_moves = s.initial.patches, None
+    if v.initial_position_m > 0 or v.initial_rotation_deg > 0:
+        initial, initial_moves = _move(s, s.initial.patches, rng, v.initial_position_m, v.initial_rotation_deg)
+    drawn = replace(
+        s,
+        desired=replace(s.desired, patches=desired),
+        initial=replace(s.initial, patches=initial),
+        template=replace(s.template, true_bending=beta),
+    )
+    return Draw(drawn, attempt, beta, desired_moves, initial_moves)
 
 
 def overstretch_m(s: Scenario, rest: FloatArray) -> float:
-    """How much further apart (m) the desired patch poses hold two particles of different patches than the
-    rest shape ``rest`` has them, at most (<= 0: none is stretched).
+    """How much further apart (m) the patch poses of ``[initial]`` or ``[desired]`` hold two particles of
+    different patches than the rest shape ``rest`` has them, at most (<= 0: none is stretched).
 
     The rest distance bounds the distance of two points of an inextensible sheet in every shape where the
     rest shape is flat and convex (there it is their geodesic distance); elsewhere it is conservative.
     """
     held = [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]
-    placed = []
-    for name, patch in held:
-        idx = np.array(patch, dtype=np.int64)
-        t = s.desired.patches[name]
-        placed.append((idx, (rest[idx] - rest[idx].mean(axis=0)) @ t[:3, :3].T + t[:3, 3]))
     worst = -np.inf
-    for i, (ia, xa) in enumerate(placed):
-        for ib, xb in placed[i + 1 :]:
-            now = np.linalg.norm(xa[:, None, :] - xb[None, :, :], axis=2)
-            at_rest = np.linalg.norm(rest[ia][:, None, :] - rest[ib][None, :, :], axis=2)
-            worst = max(worst, float((now - at_rest).max()))
+    for cfg in (s.initial, s.desired):
+        placed = []
+        for name, patch in held:
+            idx = np.array(patch, dtype=np.int64)
+            t = cfg.patches[name]
+            placed.append((idx, (rest[idx] - rest[idx].mean(axis=0)) @ t[:3, :3].T + t[:3, 3]))
+        for i, (ia, xa) in enumerate(placed):
+            for ib, xb in placed[i + 1 :]:
+                now = np.linalg.norm(xa[:, None, :] - xb[None, :, :], axis=2)
+                at_rest = np.linalg.norm(rest[ia][:, None, :] - rest[ib][None, :, :], axis=2)
+                worst = max(worst, float((now - at_rest).max()))
     return worst
 
 
@@ -137,8 +167,15 @@ def varied_setup(s: Scenario, seed: int) -> tuple[Any, Draw]:
             return build_setup(d.scenario), d
         except UnreachableError as exc:
             last = str(exc)
+    v = s.vary
+    bounds = {
+        "desired_position_m": v.desired_position_m,
+        "desired_rotation_deg": v.desired_rotation_deg,
+        "initial_position_m": v.initial_position_m,
+        "initial_rotation_deg": v.initial_rotation_deg,
+    }
+    active = ", ".join(f"vary.{k} = {x:g}" for k, x in bounds.items() if x > 0)
     raise InputError(
         f"vary: {MAX_DRAWS} draws of seed {seed} were all out of reach or stretched the sheet (the last: {last}); "
-        f"lower vary.desired_position_m = {s.vary.desired_position_m:g} or vary.desired_rotation_deg = "
-        f"{s.vary.desired_rotation_deg:g}"
+        f"lower {active}"
     )

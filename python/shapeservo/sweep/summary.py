@@ -222,15 +222,19 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
     """runs.csv's header and rows: one run a row (``folders``: its folder by combination and seed), its
     combination's values (columns ``set.KEY``) and what it drew ([vary]).
 
-    The draw's columns: ``varied.attempt``, ``varied.true_bending`` and, per arm, ``varied.offset_mm.ARM``
-    (the length of its desired patch's offset) and ``varied.turn_deg.ARM``; empty for a run without a
-    draw (no ``[vary]``, or a crash before one).
+    The draw's columns: ``varied.attempt``, ``varied.true_bending`` and, per configuration the draw moved
+    (``desired``, ``initial``) and arm, ``varied.CONFIG_offset_mm.ARM`` (the length of the patch's offset)
+    and ``varied.CONFIG_turn_deg.ARM``; empty for a run without a draw (no ``[vary]``, or a crash before one).
     """
     runs = [(label, seed, d) for label, rs in records.items() for seed, d in rs]
     keys = list(dict.fromkeys(k for _, _, d in runs for k in d["sweep"]["assignments"]))
-    arms = list(dict.fromkeys(a for _, _, d in runs for a in (d.get("varied") or {}).get("desired_offset_m", {})))
+    moved = [
+        (which, arm)
+        for which in ("desired", "initial")
+        for arm in dict.fromkeys(a for _, _, d in runs for a in (d.get("varied") or {}).get(f"{which}_offset_m", {}))
+    ]
     drawn = ["varied.attempt", "varied.true_bending"]
-    drawn += [f"varied.{what}.{arm}" for arm in arms for what in ("offset_mm", "turn_deg")]
+    drawn += [f"varied.{which}_{what}.{arm}" for which, arm in moved for what in ("offset_mm", "turn_deg")]
     header = [*_RUN_COLUMNS[:2], *(f"set.{k}" for k in keys), *_RUN_COLUMNS[2:], *drawn, "message", "folder"]
     rows = []
     for label, seed, d in runs:
@@ -238,11 +242,11 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
         row = [label, seed, *(meta["assignments"].get(k, "") for k in keys), meta["status"], meta["reason"] or ""]
         row += [d.get(k, "") for k in _RUN_COLUMNS[4:8]] + [meta.get("cpu_s", "")]
         row += [v.get("attempt", ""), v.get("true_bending", "")]
-        for arm in arms:
-            offset = v.get("desired_offset_m", {}).get(arm)
+        for which, arm in moved:
+            offset = v.get(f"{which}_offset_m", {}).get(arm)
             row += [
                 "" if offset is None else 1000.0 * math.sqrt(sum(x * x for x in offset)),
-                v.get("desired_turn_deg", {}).get(arm, ""),
+                v.get(f"{which}_turn_deg", {}).get(arm, ""),
             ]
         rows.append([*row, meta["message"], folders[label, seed]])
     return header, rows
