@@ -15,13 +15,13 @@ seed is its own experiment:
 * with ``initial_position_m`` / ``initial_rotation_deg``, every arm's initial patch pose (where the
   robot holds the sheet when the run starts) likewise.
 
-Fixed patches are not moved. The desired shape is then the world's
-equilibrium with the grippers at the drawn poses, as for a scenario written with them. A draw is
-drawn again, up to :data:`MAX_DRAWS` times, when the cell cannot realise it: when two held patches
-would pull particles of the sheet further apart than they are at rest, in either configuration (:func:`overstretch_m`: an
-inextensible sheet cannot be stretched, though the PBD world would settle somewhere), or when an
-arm cannot reach a drawn pose (:class:`~shapeservo.errors.UnreachableError` from the set-up's
-inverse kinematics). The draws come from their own stream
+Fixed patches are not moved. The initial and desired shapes are then the world's equilibria with
+the grippers at the drawn poses, as for a scenario written with them. A draw is drawn again, up to
+:data:`MAX_DRAWS` times, when the cell cannot realise it: when two held patches would pull
+particles of the sheet further apart than they are at rest, in either configuration
+(:func:`overstretch_m`: an inextensible sheet cannot be stretched, though the PBD world would settle
+somewhere), or when an arm cannot reach a drawn pose (:class:`~shapeservo.errors.UnreachableError`
+from the set-up's inverse kinematics). The draws come from their own stream
 (``default_rng([seed, VARY_STREAM])``), apart from the noise's (``default_rng(seed)``): a run's
 noise is the same with and without ``[vary]``, and a run depends only on its scenario and seed.
 """
