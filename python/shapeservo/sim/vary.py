@@ -42,7 +42,7 @@ __all__ = ["MAX_DRAWS", "VARY_STREAM", "Draw", "Moves", "draw", "overstretch_m",
 
 #: The second word of the draws' seed sequence (``[seed, VARY_STREAM]``); the noise uses ``seed`` alone.
 VARY_STREAM = 0x76617279  # "vary"
-#: Draws of one seed tried before its conditions are refused as out of reach.
+#: Draws of one seed tried before its conditions are refused as out of reach or stretching the sheet.
 MAX_DRAWS = 20
 #: How much a draw may stretch the sheet (:func:`overstretch_m`, m) before it is drawn again: rounding only.
 STRETCH_TOL_M = 1e-9
@@ -154,19 +154,6 @@ def varied_setup(s: Scenario, seed: int) -> tuple[Any, Draw]:
     from shapeservo.goal import template_of
     from shapeservo.sim.setup import build_setup
 
-    rest = template_of(s.template, s.template.true_bending).rest
-    rng = np.random.default_rng([seed, VARY_STREAM])
-    last = ""
-    for attempt in range(1, MAX_DRAWS + 1):
-        d = draw(s, rng, attempt=attempt)
-        stretch = overstretch_m(d.scenario, rest)
-        if stretch > STRETCH_TOL_M:
-            last = f"the desired patches would stretch the sheet by {stretch * 1000:.1f} mm"
-            continue
-        try:
-            return build_setup(d.scenario), d
-        except UnreachableError as exc:
-            last = str(exc)
     v = s.vary
     bounds = {
         "desired_position_m": v.desired_position_m,
@@ -174,6 +161,22 @@ def varied_setup(s: Scenario, seed: int) -> tuple[Any, Draw]:
         "initial_position_m": v.initial_position_m,
         "initial_rotation_deg": v.initial_rotation_deg,
     }
+    rest = template_of(s.template, s.template.true_bending).rest
+    rng = np.random.default_rng([seed, VARY_STREAM])
+    if not any(x > 0 for x in bounds.values()):  # only beta is drawn: the poses are the scenario's, checked as such
+        d = draw(s, rng)
+        return build_setup(d.scenario), d
+    last = ""
+    for attempt in range(1, MAX_DRAWS + 1):
+        d = draw(s, rng, attempt=attempt)
+        stretch = overstretch_m(d.scenario, rest)
+        if stretch > STRETCH_TOL_M:
+            last = f"the drawn patch poses would stretch the sheet by {stretch * 1000:.1f} mm"
+            continue
+        try:
+            return build_setup(d.scenario), d
+        except UnreachableError as exc:
+            last = str(exc)
     active = ", ".join(f"vary.{k} = {x:g}" for k, x in bounds.items() if x > 0)
     raise InputError(
         f"vary: {MAX_DRAWS} draws of seed {seed} were all out of reach or stretched the sheet (the last: {last}); "
