@@ -9,6 +9,7 @@ identical, apart from the fields that measure time.
 
 from __future__ import annotations
 
+import csv
 import json
 import shutil
 import tempfile
@@ -63,3 +64,24 @@ def test_ray_and_the_local_pool_give_identical_runs_and_summary(cluster, tmp_pat
             np.testing.assert_array_equal(arr_a[name], arr_b[name], err_msg=f"{key}: {name}")
     assert untimed(local.to_dict()) == untimed(on_ray.to_dict())
     assert [r.successes for r in local.rows] == [r.successes for r in on_ray.rows]
+
+
+def test_a_varied_sweep_draws_the_same_conditions_on_ray_as_in_one_process(cluster, tmp_path) -> None:
+    sets = ["iterations=12", "vary.desired_position_m=0.02", "vary.true_bending=[0.3, 1.0]"]
+    here = sweep("a4-sheet", seeds=SEEDS, sets=sets, out=tmp_path / "here", workers=1, progress=False)
+    on_ray = sweep("a4-sheet", seeds=SEEDS, sets=sets, out=tmp_path / "ray", ray=True, progress=False)
+    a, b = run_files(tmp_path / "here"), run_files(tmp_path / "ray")
+    assert sorted(a) == sorted(b) and len(a) == 4
+    assert len({json.dumps(a[k][0]["varied"]) for k in a}) == 4  # four seeds, four draws
+    for key in a:
+        assert untimed(a[key][0]) == untimed(b[key][0])  # the draw ("varied") included
+        for name in a[key][1]:
+            np.testing.assert_array_equal(a[key][1][name], b[key][1][name], err_msg=f"{key}: {name}")
+    assert untimed(here.to_dict()) == untimed(on_ray.to_dict())
+    timed = ("loop_ms_median", "cpu_s")
+
+    def rows(out: Path) -> list[dict[str, str]]:
+        with (out / "runs.csv").open(newline="") as fh:
+            return [{k: v for k, v in r.items() if k not in timed} for r in csv.DictReader(fh)]
+
+    assert rows(tmp_path / "here") == rows(tmp_path / "ray") and len(rows(tmp_path / "ray")) == 4
