@@ -160,6 +160,24 @@ def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -
             offset = np.linalg.norm(d["varied"]["desired_offset_m"][arm]) * 1000
             assert float(line[f"varied.desired_offset_mm.{arm}"]) == pytest.approx(offset, rel=1e-12)
             assert float(line[f"varied.desired_turn_deg.{arm}"]) == d["varied"]["desired_turn_deg"][arm] == 0.0
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sweep_by_draw.py"
+    p = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "s"), "--by", "varied.true_bending", "--bins", "2"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    printed = [line.split(" | ") for line in p.stdout.splitlines() if line.startswith("| iterations=")]
+    assert len(printed) == 4  # two combinations, two groups each
+    for label in rows:
+        mine = sorted(
+            (float(t["varied.true_bending"]), t["status"] == "ok") for t in table if t["combination"] == label
+        )
+        groups = [r for r in printed if r[0] == f"| {label}"]
+        for half, group in zip((mine[:2], mine[2:]), groups, strict=True):  # equal halves by beta, in order
+            assert group[1] == f"{half[0][0]:.3g}-{half[-1][0]:.3g}"
+            assert (int(group[2]), int(group[3])) == (2, sum(ok for _, ok in half))
 
 
 @pytest.mark.parametrize(
