@@ -264,3 +264,14 @@ def test_simulate_prints_the_draw_and_refuses_a_bad_vary_in_one_line(tmp_path: P
         "shapeservo: error: vary.desired_position_m = -1.0 is out of range: must be >= 0.0"
     ], bad.stderr
     assert not (tmp_path / "b").exists()
+
+
+def test_a_seed_without_a_realisable_draw_is_refused_and_the_sweep_goes_on(tmp_path: Path) -> None:
+    sets = ["iterations=30", "vary.desired_position_m=0.02,1.0"]
+    summary = sweep("a4-sheet", seeds="0-1", sets=sets, out=tmp_path / "s", workers=1, progress=False)
+    rows = {r.combination: r for r in summary.rows}
+    far = rows["iterations=30 vary.desired_position_m=1.0"]
+    assert far.runs == 2 and far.successes == 0 and far.failure_counts == {"refused": 2}
+    assert all(f["message"].startswith(f"vary: {MAX_DRAWS} draws of seed {f['seed']} were all") for f in far.failures)
+    near = rows["iterations=30 vary.desired_position_m=0.02"]
+    assert near.runs == 2 and "refused" not in near.failure_counts  # the other combination ran

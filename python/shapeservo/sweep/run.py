@@ -3,7 +3,9 @@
 A run executes in a worker (a pool process or a Ray task) and returns its record to the
 driver, which writes ``runs/<combination>/seed-N/`` atomically (``result.json`` and
 ``trajectory.npz``); the folder exists only once it is complete. A run that raises or
-exceeds its time limit gives a failed record with the reason (``crash``, ``timeout``)
+exceeds its time limit gives a failed record with the reason (``refused`` for an
+:class:`~shapeservo.errors.InputError`, e.g. a ``[vary]`` draw that cannot be realised; ``crash``
+for any other exception; ``timeout``)
 and the message, instead of stopping the sweep.
 """
 
@@ -24,6 +26,7 @@ import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
 from shapeservo._validate import FloatArray
+from shapeservo.errors import InputError
 from shapeservo.sweep.spec import Combination, run_folder
 
 if TYPE_CHECKING:
@@ -154,6 +157,8 @@ def execute(spec: RunSpec, timeout_s: float | None = None, run_fn: RunFn = simul
         record.message = str(record.result.get("message", ""))
     except _Timeout:
         record.reason, record.message = "timeout", f"the run exceeded --timeout {timeout_s:g} s"
+    except InputError as exc:  # the run's own conditions refused (e.g. no realisable [vary] draw): not a bug
+        record.reason, record.message = "refused", str(exc)
     except Exception as exc:
         tb = traceback.extract_tb(exc.__traceback__)[-1]
         record.reason = "crash"
