@@ -162,11 +162,20 @@ class VarySpec:
     initial_rotation_deg: float = 0.0
 
     @property
+    def pose_bounds(self) -> dict[str, float]:
+        """The bounds of the drawn poses by their key in ``[vary]`` (0: not drawn)."""
+        return {
+            "desired_position_m": self.desired_position_m,
+            "desired_rotation_deg": self.desired_rotation_deg,
+            "initial_position_m": self.initial_position_m,
+            "initial_rotation_deg": self.initial_rotation_deg,
+        }
+
+    @property
     def active(self) -> bool:
         """Whether anything is drawn (a range of one value draws nothing)."""
         b = self.true_bending
-        moves = (self.desired_position_m, self.desired_rotation_deg, self.initial_position_m, self.initial_rotation_deg)
-        return any(m > 0 for m in moves) or (b is not None and b[0] < b[1])
+        return any(x > 0 for x in self.pose_bounds.values()) or (b is not None and b[0] < b[1])
 
 
 def _spec(cls: Any, table: Any) -> Any:

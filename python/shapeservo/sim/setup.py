@@ -19,7 +19,7 @@ from shapeservo.sim.world import World, equilibrium, make_world
 from shapeservo.synthetic import cylinder_bend
 from shapeservo.template import Template
 
-__all__ = ["IK_TOL_M", "IK_TOL_RAD", "ServoSetup", "build_setup"]
+__all__ = ["IK_TOL_M", "IK_TOL_RAD", "ServoSetup", "build_setup", "patch_targets"]
 
 IK_TOL_M = 1e-6
 IK_TOL_RAD = 1e-5
@@ -85,7 +85,7 @@ class ServoSetup:
         return np.concatenate(out)
 
 
-def _patch_targets(s: Scenario, cfg: ConfigSpec, rest: FloatArray) -> tuple[list[IntArray], FloatArray]:
+def patch_targets(s: Scenario, cfg: ConfigSpec, rest: FloatArray) -> tuple[list[IntArray], FloatArray]:
     """Every patch's particle ids and their positions (camera frame) in configuration ``cfg``."""
     ids_list, pts_list = [], []
     for name, patch in [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]:
@@ -99,7 +99,7 @@ def _patch_targets(s: Scenario, cfg: ConfigSpec, rest: FloatArray) -> tuple[list
 
 def _config_shape(s: Scenario, cfg: ConfigSpec, which: str, template: Template, camera: Camera) -> FloatArray:
     """The true equilibrium shape of a configuration: patches placed, free part bent, relaxed by the world."""
-    groups, pts = _patch_targets(s, cfg, template.rest)
+    groups, pts = patch_targets(s, cfg, template.rest)
     ids = np.concatenate(groups)
     if cfg.shape is None:
         bent = cylinder_bend(template.rest, cfg.curvature, depth=0.0)

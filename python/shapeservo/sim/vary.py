@@ -36,7 +36,9 @@ import pinocchio as pin
 
 from shapeservo._validate import FloatArray
 from shapeservo.errors import InputError, UnreachableError
+from shapeservo.goal import template_of
 from shapeservo.scenario import Scenario
+from shapeservo.sim.setup import ServoSetup, build_setup, patch_targets
 
 __all__ = ["MAX_DRAWS", "VARY_STREAM", "Draw", "Moves", "draw", "overstretch_m", "varied_setup"]
 
@@ -129,14 +131,10 @@ def overstretch_m(s: Scenario, rest: FloatArray) -> float:
     The rest distance bounds the distance of two points of an inextensible sheet in every shape where the
     rest shape is flat and convex (there it is their geodesic distance); elsewhere it is conservative.
     """
-    held = [(a.name, a.patch) for a in s.arms] + [(f.name, f.patch) for f in s.fixed_patches]
     worst = -np.inf
     for cfg in (s.initial, s.desired):
-        placed = []
-        for name, patch in held:
-            idx = np.array(patch, dtype=np.int64)
-            t = cfg.patches[name]
-            placed.append((idx, (rest[idx] - rest[idx].mean(axis=0)) @ t[:3, :3].T + t[:3, 3]))
+        groups, points = patch_targets(s, cfg, rest)  # camera frame: the same distances as in the world
+        placed = list(zip(groups, np.split(points, np.cumsum([len(g) for g in groups])[:-1]), strict=True))
         for i, (ia, xa) in enumerate(placed):
             for ib, xb in placed[i + 1 :]:
                 now = np.linalg.norm(xa[:, None, :] - xb[None, :, :], axis=2)
@@ -145,27 +143,18 @@ def overstretch_m(s: Scenario, rest: FloatArray) -> float:
     return worst
 
 
-def varied_setup(s: Scenario, seed: int) -> tuple[Any, Draw]:
-    """The set-up of seed ``seed``'s draw (a :class:`~shapeservo.sim.setup.ServoSetup`) and the draw.
+def varied_setup(s: Scenario, seed: int) -> tuple[ServoSetup, Draw]:
+    """The set-up of seed ``seed``'s draw and the draw.
 
     Raises:
         InputError: :data:`MAX_DRAWS` draws in a row stretched the sheet or were out of an arm's reach.
     """
-    from shapeservo.goal import template_of
-    from shapeservo.sim.setup import build_setup
-
-    v = s.vary
-    bounds = {
-        "desired_position_m": v.desired_position_m,
-        "desired_rotation_deg": v.desired_rotation_deg,
-        "initial_position_m": v.initial_position_m,
-        "initial_rotation_deg": v.initial_rotation_deg,
-    }
-    rest = template_of(s.template, s.template.true_bending).rest
+    bounds = s.vary.pose_bounds
     rng = np.random.default_rng([seed, VARY_STREAM])
     if not any(x > 0 for x in bounds.values()):  # only beta is drawn: the poses are the scenario's, checked as such
         d = draw(s, rng)
         return build_setup(d.scenario), d
+    rest = template_of(s.template, s.template.true_bending).rest
     last = ""
     for attempt in range(1, MAX_DRAWS + 1):
         d = draw(s, rng, attempt=attempt)

@@ -245,7 +245,7 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
         for which, arm in moved:
             offset = v.get(f"{which}_offset_m", {}).get(arm)
             row += [
-                "" if offset is None else 1000.0 * math.sqrt(sum(x * x for x in offset)),
+                "" if offset is None else 1000.0 * math.hypot(*offset),
                 v.get(f"{which}_turn_deg", {}).get(arm, ""),
             ]
         rows.append([*row, meta["message"], folders[label, seed]])
