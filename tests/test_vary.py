@@ -13,6 +13,7 @@ import json
 import re
 import subprocess
 import sys
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -133,6 +134,25 @@ def test_draws_the_cell_cannot_realise_are_drawn_again() -> None:
     assert redrawn >= 5  # measured: 10 of these 20 seeds needed 2 to 5 draws
     with pytest.raises(InputError, match=rf"vary: {MAX_DRAWS} draws of seed 0 were all out of reach or stretched"):
         simulate(varied(desired_position_m=1.0), seed=0, iterations=1)
+
+
+def test_only_the_configurations_a_draw_moves_are_checked_for_stretch() -> None:
+    # shoe-sole's own start holds its sheet 0.1 mm beyond rest (the world settles it, as without [vary]);
+    # checking it too refused every draw of a desired-only study (all 400 runs of docs/sweeps.md's table)
+    shoe = load_scenario("shoe-sole")
+    rest = template_of(shoe.template, shoe.template.true_bending).rest
+    assert overstretch_m(shoe, rest, ("initial",)) == pytest.approx(1e-4, abs=1e-9)
+    assert overstretch_m(shoe, rest, ()) == -np.inf
+    s = varied("shoe-sole", **VARY)
+    accepted = [varied_setup(s, seed)[1] for seed in (100, 101, 102)]
+    assert [d.attempt for d in accepted] == [1, 1, 1]  # measured: each seed's first draw
+    for d in accepted:
+        assert d.initial is None and overstretch_m(d.scenario, rest, ("desired",)) <= 1e-9
+    moved = varied("shoe-sole", desired_position_m=0.02, initial_position_m=0.001)  # the start is drawn: checked
+    starts = [varied_setup(moved, seed)[1] for seed in range(100, 106)]
+    assert sum(d.attempt > 1 for d in starts) >= 2  # measured: 3 of these 6 seeds drew again (2 to 6 draws)
+    for d in starts:
+        assert d.initial is not None and overstretch_m(d.scenario, rest) <= 1e-9
 
 
 def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -> None:
@@ -275,3 +295,14 @@ def test_a_seed_without_a_realisable_draw_is_refused_and_the_sweep_goes_on(tmp_p
     assert all(f["message"].startswith(f"vary: {MAX_DRAWS} draws of seed {f['seed']} were all") for f in far.failures)
     near = rows["iterations=30 vary.desired_position_m=0.02"]
     assert near.runs == 2 and "refused" not in near.failure_counts  # the other combination ran
+
+
+def test_a_sweep_whose_every_run_is_refused_still_draws_its_figure_without_a_warning(tmp_path: Path) -> None:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = sweep(
+            "a4-sheet", seeds="0", sets=["vary.desired_position_m=1.0"], out=tmp_path / "s", workers=1, progress=False
+        )
+    assert summary.rows[0].failure_counts == {"refused": 1}
+    assert (tmp_path / "s" / "sweep.png").stat().st_size > 10_000
+    assert [str(w.message) for w in caught if issubclass(w.category, UserWarning)] == []

@@ -18,9 +18,10 @@ seed is its own experiment:
 Fixed patches are not moved. The initial and desired shapes are then the world's equilibria with
 the grippers at the drawn poses, as for a scenario written with them. A draw is drawn again, up to
 :data:`MAX_DRAWS` times, when the cell cannot realise it: when two held patches would pull
-particles of the sheet further apart than they are at rest, in either configuration
+particles of the sheet further apart than they are at rest, in a configuration the draw moved
 (:func:`overstretch_m`: an inextensible sheet cannot be stretched, though the PBD world would settle
-somewhere), or when an arm cannot reach a drawn pose (:class:`~shapeservo.errors.UnreachableError`
+somewhere; a configuration the draw leaves alone is the scenario's as written, checked as without
+``[vary]``), or when an arm cannot reach a drawn pose (:class:`~shapeservo.errors.UnreachableError`
 from the set-up's inverse kinematics). The draws come from their own stream
 (``default_rng([seed, VARY_STREAM])``), apart from the noise's (``default_rng(seed)``): a run's
 noise is the same with and without ``[vary]``, and a run depends only on its scenario and seed.
@@ -124,15 +125,16 @@ def draw(s: Scenario, rng: np.random.Generator, *, attempt: int = 1) -> Draw:
     return Draw(drawn, attempt, beta, desired_moves, initial_moves)
 
 
-def overstretch_m(s: Scenario, rest: FloatArray) -> float:
-    """How much further apart (m) the patch poses of ``[initial]`` or ``[desired]`` hold two particles of
-    different patches than the rest shape ``rest`` has them, at most (<= 0: none is stretched).
+def overstretch_m(s: Scenario, rest: FloatArray, configs: tuple[str, ...] = ("initial", "desired")) -> float:
+    """How much further apart (m) the patch poses of the configurations ``configs`` (``"initial"``,
+    ``"desired"``) hold two particles of different patches than the rest shape ``rest`` has them, at
+    most (<= 0: none is stretched; -inf: no configuration given).
 
     The rest distance bounds the distance of two points of an inextensible sheet in every shape where the
     rest shape is flat and convex (there it is their geodesic distance); elsewhere it is conservative.
     """
     worst = -np.inf
-    for cfg in (s.initial, s.desired):
+    for cfg in (getattr(s, which) for which in configs):
         groups, points = patch_targets(s, cfg, rest)  # camera frame: the same distances as in the world
         placed = list(zip(groups, np.split(points, np.cumsum([len(g) for g in groups])[:-1]), strict=True))
         for i, (ia, xa) in enumerate(placed):
@@ -155,10 +157,13 @@ def varied_setup(s: Scenario, seed: int) -> tuple[ServoSetup, Draw]:
         d = draw(s, rng)
         return build_setup(d.scenario), d
     rest = template_of(s.template, s.template.true_bending).rest
+    # only what the draw moves is checked: a configuration it leaves alone is the scenario's as written
+    # (shoe-sole's initial one holds its sheet 0.1 mm beyond rest, which the world settles as without [vary])
+    moved = tuple(w for w in ("initial", "desired") if bounds[f"{w}_position_m"] > 0 or bounds[f"{w}_rotation_deg"] > 0)
     last = ""
     for attempt in range(1, MAX_DRAWS + 1):
         d = draw(s, rng, attempt=attempt)
-        stretch = overstretch_m(d.scenario, rest)
+        stretch = overstretch_m(d.scenario, rest, moved)
         if stretch > STRETCH_TOL_M:
             last = f"the drawn patch poses would stretch the sheet by {stretch * 1000:.1f} mm"
             continue

@@ -80,15 +80,17 @@ class Frame:
 
         rows = summary.rows
         colours = matplotlib.colormaps["viridis"](np.linspace(0.0, 0.9, max(1, len(rows))))
+        plotted = 0
         for row, colour in zip(rows, colours, strict=True):
             curves = error_curves_mm[row.combination]
             if curves.size == 0:
                 continue
+            plotted += 1
             k = np.arange(curves.shape[1])
             q1, med, q3 = np.nanpercentile(curves, [25, 50, 75], axis=0)
             self.ax_err.plot(k, med, color=colour, label=row.combination)
             self.ax_err.fill_between(k, q1, q3, color=colour, alpha=0.2, linewidth=0)
-        if len(rows) <= 12:
+        if plotted and len(rows) <= 12:  # no curve (every run refused or crashed): no legend, and no warning about it
             self.ax_err.legend(fontsize=7, loc="upper right")
         rate = np.array([r.success_rate for r in rows]) * 100
         err = np.array([[r.success_rate - r.success_ci95_low, r.success_ci95_high - r.success_rate] for r in rows]).T
