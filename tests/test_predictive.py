@@ -60,3 +60,42 @@ def test_bad_input_is_refused(a4) -> None:
         c.step(a4.initial_shape, a4.desired_shape, a4.camera_from_ee(a4.q_initial)[:1])
     with pytest.raises(InputError, match="shape control needs at least one patch"):
         PredictiveController(a4.model_template, [])
+
+
+def test_an_excursion_the_robots_cannot_follow_is_not_chosen(a4) -> None:
+    poses = a4.camera_from_ee(a4.q_initial)
+
+    def plan(feasible, step_cost_m=1e-4):  # type: ignore[no-untyped-def]
+        params = PredictiveParams(eps_c=0.02, step_cost_m=step_cost_m)
+        c = PredictiveController(a4.model_template, a4.patches, params=params, feasible=feasible)
+        return c, c.step(a4.initial_shape, a4.desired_shape, poses)
+
+    free, best = plan(None)
+    checked: list[list[np.ndarray]] = []
+    _, same = plan(lambda path: checked.append(path) or True)
+    np.testing.assert_array_equal(same.camera_from_target, best.camera_from_target)  # the check alone changes nothing
+    assert len(checked) == 1 and free.infeasible == 0  # the best-scored candidate passed: nothing else was checked
+    none, stay = plan(lambda path: False)
+    assert none.infeasible == 1  # measured: one candidate scores better than staying here
+    np.testing.assert_allclose(stay.camera_from_target, none.goal_poses(a4.desired_shape), atol=1e-12)  # it stays
+    # without a cost per step all 15 candidates score better than staying: refusing the best takes the next
+    top, first = plan(None, 0.0)
+    seen: list[list[np.ndarray]] = []
+    second, other = plan(lambda path: seen.append(path) or len(seen) > 1, 0.0)
+    assert second.infeasible == 1 and len(seen) == 2
+    assert second._plan.cost >= top._plan.cost and second._plan.vias
+    assert not np.allclose(other.camera_from_target, first.camera_from_target)  # another excursion
+
+
+def test_arms_reach_is_the_loop_s_inverse_kinematics_along_the_path(a4) -> None:
+    from shapeservo.sim.loop import ArmsReach
+
+    reach = ArmsReach(a4.arms)
+    here = a4.camera_from_ee(a4.q_initial)
+    far = here.copy()
+    far[:, :3, 3] += [0.0, 0.0, 2.0]  # 2 m up: out of a KUKA LWR's reach
+    assert reach([far])  # no joint angles yet: every path passes
+    reach.qs = list(a4.q_initial)
+    assert reach([here, a4.camera_from_ee(a4.q_desired)])
+    assert not reach([here, far])
+    assert reach.qs == list(a4.q_initial)  # the check leaves the loop's joints alone

@@ -24,6 +24,7 @@ from shapeservo.errors import InputError, UnreachableError
 from shapeservo.goal import template_of
 from shapeservo.scenario import load_scenario
 from shapeservo.servo import simulate
+from shapeservo.sim.loop import ArmsReach
 from shapeservo.sim.setup import build_setup
 from shapeservo.sim.vary import MAX_DRAWS, VARY_STREAM, draw, overstretch_m, varied_setup
 from shapeservo.sweep import sweep
@@ -306,3 +307,15 @@ def test_a_sweep_whose_every_run_is_refused_still_draws_its_figure_without_a_war
     assert summary.rows[0].failure_counts == {"refused": 1}
     assert (tmp_path / "s" / "sweep.png").stat().st_size > 10_000
     assert [str(w.message) for w in caught if issubclass(w.category, UserWarning)] == []
+
+
+def test_an_excursion_past_a_joint_limit_is_not_planned(monkeypatch: pytest.MonkeyPatch) -> None:
+    # shoe-sole's heel arm, seed 106 with its goal moved: the best-scored excursion tilts the gripper past the
+    # wrist's 120 deg, and the run stopped there; the reach check takes the best feasible excursion instead
+    vary = {"desired_position_m": 0.05, "desired_rotation_deg": 10.0, "true_bending": [0.3, 1.0]}
+    s = load_scenario("shoe-sole", overrides={"vary": vary, "noise": {"sigma_px": 0.0}})
+    r = simulate(s, seed=106)
+    assert r.stopped != "ik" and r.converged and r.final_max_servo_error_mm <= s.tolerance_mm  # measured
+    monkeypatch.setattr(ArmsReach, "__call__", lambda self, path: True)  # no check: as before it
+    unchecked = simulate(s, seed=106)
+    assert unchecked.stopped == "ik" and "cannot reach its next pose (joint_limits" in unchecked.message

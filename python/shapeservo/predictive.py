@@ -22,11 +22,16 @@ shape onto the ring in the desired shape, in the gripper frame: for a buckle it 
 flat state) times several amplitudes, combined with a pull away from the other held patches
 (which lowers the compression and with it the snap-through threshold). No noise and no random
 numbers are involved: the same tracked shapes give the same commands.
+
+A plan the robots cannot follow is no plan: with ``feasible`` (a check of a path of gripper poses,
+e.g. :class:`~shapeservo.sim.loop.ArmsReach`: the arms' inverse kinematics along it, as the loop
+will do it) the search takes the best-scored candidate that passes, checked in order of score, so
+that where the best one is feasible the choice is what it was without the check.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -93,6 +98,8 @@ class PredictiveController:
         fixed_ids, fixed_points: world-fixed particles and their positions (camera frame), pinned in the
             forward model too.
         params: :class:`PredictiveParams`.
+        feasible: whether the grippers can follow a path (a list of (m, 4, 4) camera_from_ee poses)
+            from where they are; an excursion that fails it is not chosen. None: every path can be.
     """
 
     def __init__(
@@ -103,8 +110,11 @@ class PredictiveController:
         fixed_ids: ArrayLike = (),
         fixed_points: ArrayLike = (),
         params: PredictiveParams | None = None,
+        feasible: Callable[[list[FloatArray]], bool] | None = None,
     ) -> None:
         self.template = template
+        self.feasible = feasible
+        self.infeasible = 0  # excursions scored best but refused by ``feasible``, over the run
         self.patches = checked_patches(template, patches)
         self.params = params or PredictiveParams()
         self.fixed_ids = id_array("fixed_ids", fixed_ids, template.n)
@@ -276,15 +286,23 @@ class PredictiveController:
     def _search(self, x: FloatArray, d: FloatArray, poses: FloatArray, goal: FloatArray) -> _Plan:
         """The best excursion (or staying put) by predicted final distance to ``d``."""
         stay = self.predict(x, [goal])
-        best = _Plan([], stay, _rms(stay, d))
+        staying = _Plan([], stay, _rms(stay, d))
+        better: list[tuple[_Plan, list[FloatArray]]] = []  # the candidates predicted to end nearer than staying
         for vias in self._candidates(poses, self._directions(x, d, poses, goal)):
             path = self._path(poses, [*vias, goal])
             pred = self.predict(x, path)
             cost = _rms(pred, d) + self.params.step_cost_m * len(path)
-            if cost < best.cost:
-                best = _Plan(vias, pred, cost)
+            if cost < staying.cost:
+                better.append((_Plan(vias, pred, cost), path))
         self.searches += 1
-        return best
+        # by score, the first of equals first (what the search took before ``feasible`` existed); only
+        # those scored better than a refused one are checked
+        for k in sorted(range(len(better)), key=lambda k: (better[k][0].cost, k)):
+            plan, path = better[k]
+            if self.feasible is None or self.feasible(path):
+                return plan
+            self.infeasible += 1
+        return staying
 
 
 def _normal(pts: FloatArray) -> FloatArray:

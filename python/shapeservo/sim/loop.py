@@ -20,11 +20,12 @@ from numpy.typing import ArrayLike
 from shapeservo._validate import FloatArray
 from shapeservo.control import ControlStep
 from shapeservo.errors import TrackingDivergedError
+from shapeservo.robots import Arm
 from shapeservo.sim.perception import Observation
 from shapeservo.sim.setup import IK_TOL_M, IK_TOL_RAD, ServoSetup
 from shapeservo.tracker import ShapeTracker
 
-__all__ = ["Controller", "ServoStep", "StepOutcome", "max_dist_mm"]
+__all__ = ["ArmsReach", "Controller", "ServoStep", "StepOutcome", "max_dist_mm"]
 
 
 class Controller(Protocol):
@@ -53,6 +54,29 @@ class StepOutcome:
     tracking_lost: bool = False  # the tracker's ``lost`` verdict on this frame (TrackResult.lost)
 
 
+class ArmsReach:
+    """Whether the arms can follow a path of gripper poses from their joint angles ``qs``: the inverse
+    kinematics of every waypoint from the last one's solution, as :class:`ServoStep` will solve them
+    (the same tolerances). A :class:`~shapeservo.predictive.PredictiveController`'s ``feasible``;
+    :class:`ServoStep` sets ``qs`` before each control step (None before the first: every path passes)."""
+
+    def __init__(self, arms: list[Arm]) -> None:
+        self.arms = arms
+        self.qs: list[FloatArray] | None = None
+
+    def __call__(self, path: list[FloatArray]) -> bool:
+        if self.qs is None:
+            return True
+        qs = list(self.qs)
+        for poses in path:
+            for i, arm in enumerate(self.arms):
+                res = arm.ik(poses[i], qs[i], tol_m=IK_TOL_M, tol_rad=IK_TOL_RAD)
+                if not res.success:
+                    return False
+                qs[i] = res.q
+        return True
+
+
 class ServoStep:
     """track -> control -> IK of every arm, from one frame's matches and the current joint angles."""
 
@@ -77,6 +101,9 @@ class ServoStep:
         t1 = time.perf_counter()
         if not np.isfinite(shape).all():
             return StepOutcome(shape, None, None, tr.converged, _ms(t0), failure="tracking_diverged")
+        reach = getattr(self.controller, "feasible", None)
+        if isinstance(reach, ArmsReach):
+            reach.qs = qs
         ctrl = self.controller.step(shape, self.desired, st.camera_from_ee(qs))
         t2 = time.perf_counter()
         new_qs = []

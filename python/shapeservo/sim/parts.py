@@ -11,7 +11,7 @@ import numpy as np
 from shapeservo._validate import FloatArray
 from shapeservo.control import ShapeController
 from shapeservo.predictive import PredictiveController, PredictiveParams
-from shapeservo.sim.loop import Controller, max_dist_mm
+from shapeservo.sim.loop import ArmsReach, Controller, max_dist_mm
 from shapeservo.sim.records import IterationRecord, ServoResult
 from shapeservo.sim.setup import ServoSetup
 from shapeservo.sim.start import Start, branch_notes
@@ -38,12 +38,18 @@ def make_tracker(st: ServoSetup) -> ShapeTracker:
 
 def make_controller(st: ServoSetup) -> Controller:
     """The scenario's ``[control]``: a :class:`~shapeservo.predictive.PredictiveController` for
-    ``method = "predictive"``, else Algorithm 2's :class:`~shapeservo.control.ShapeController`."""
+    ``method = "predictive"`` (its excursions checked against the arms' reach, :class:`ArmsReach`), else
+    Algorithm 2's :class:`~shapeservo.control.ShapeController`."""
     c = st.scenario.control
     if c.method == "predictive":
         params = PredictiveParams(max_step_m=c.max_step_m, max_step_rad=c.max_step_rad, eps_c=c.eps_c)
         return PredictiveController(
-            st.model_template, st.patches, fixed_ids=st.fixed_ids, fixed_points=st.fixed_points, params=params
+            st.model_template,
+            st.patches,
+            fixed_ids=st.fixed_ids,
+            fixed_points=st.fixed_points,
+            params=params,
+            feasible=ArmsReach(st.arms),
         )
     return ShapeController(
         st.model_template,
