@@ -209,6 +209,8 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
+# the server is stopped by a signal, so its --save file has no footer; Rerun's reader then says so and scans it
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
 def test_connect_streams_the_run_to_a_running_viewer(tmp_path: Path) -> None:
     import signal
     import subprocess

@@ -114,7 +114,7 @@ class PredictiveController:
     ) -> None:
         self.template = template
         self.feasible = feasible
-        self.infeasible = 0  # excursions scored best but refused by ``feasible``, over the run
+        self.infeasible = 0  # excursions scored better than staying but refused by ``feasible``, over the run
         self.patches = checked_patches(template, patches)
         self.params = params or PredictiveParams()
         self.fixed_ids = id_array("fixed_ids", fixed_ids, template.n)
@@ -295,8 +295,8 @@ class PredictiveController:
             if cost < staying.cost:
                 better.append((_Plan(vias, pred, cost), path))
         self.searches += 1
-        # by score, the first of equals first (what the search took before ``feasible`` existed); only
-        # those scored better than a refused one are checked
+        # best score first, the first of equal scores first (the plan taken before ``feasible`` existed);
+        # once one passes, the rest are not checked
         for k in sorted(range(len(better)), key=lambda k: (better[k][0].cost, k)):
             plan, path = better[k]
             if self.feasible is None or self.feasible(path):
