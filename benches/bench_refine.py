@@ -25,9 +25,6 @@ import shapeservo as ss
 from shapeservo import synthetic as syn
 from shapeservo.tracker import RefineParams
 
-#: The refinement's settings of every tracker here (``--tolerance`` replaces the default).
-PARAMS = RefineParams()
-
 
 def _scene(
     rows: int, cols: int, curvature: float, seed: int = 100
@@ -51,11 +48,11 @@ def _from_scratch(tracker: ss.ShapeTracker, pixels: np.ndarray, ids: np.ndarray,
     return float(np.median(times)), result
 
 
-def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
+def bench(rows: int, cols: int, repeats: int, curvature: float, params: RefineParams) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
-        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
+        tracker = ss.ShapeTracker(sheet, camera, refine=params)
         median, result = _from_scratch(tracker, pixels, ids, refine=refine, repeats=repeats)
         ref = result.refinement
         note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
@@ -63,11 +60,11 @@ def bench(rows: int, cols: int, repeats: int, curvature: float) -> str:
     return f"{sheet.n:>7}  PBD {cells[0]}  |  PBD + refinement {cells[1]}"
 
 
-def bench_warm(rows: int, cols: int, curvature: float) -> str:
+def bench_warm(rows: int, cols: int, curvature: float, params: RefineParams) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
     cells = []
     for refine in (False, True):
-        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
+        tracker = ss.ShapeTracker(sheet, camera, refine=params)
         tracker.initialize(camera.project(truth), ids, refine=False)
         start = time.perf_counter()
         result = tracker.track(pixels, ids, refine=refine)
@@ -78,12 +75,12 @@ def bench_warm(rows: int, cols: int, curvature: float) -> str:
     return f"{sheet.n:>7}  track {cells[0]}  |  track + refinement {cells[1]}"
 
 
-def bench_seeds(rows: int, cols: int, repeats: int, curvature: float, seeds: range) -> str:
+def bench_seeds(rows: int, cols: int, repeats: int, curvature: float, seeds: range, params: RefineParams) -> str:
     """From scratch with refinement on each noise seed: the median time of each, their median and the slowest."""
     times, steps, errors = [], [], []
     for seed in seeds:
         sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature, seed)
-        tracker = ss.ShapeTracker(sheet, camera, refine=PARAMS)
+        tracker = ss.ShapeTracker(sheet, camera, refine=params)
         median, result = _from_scratch(tracker, pixels, ids, refine=True, repeats=repeats)
         times.append(median)
         steps.append(result.refinement.iterations if result.refinement is not None else 0)
@@ -126,23 +123,23 @@ def main() -> None:
     parser.add_argument("--seeds", type=_seed_range, help="FIRST-LAST: from scratch on each noise seed instead of 100")
     parser.add_argument("--tolerance", type=float, help="the refinement's stopping tolerance (default: the package's)")
     args = parser.parse_args()
-    if args.tolerance is not None:
-        global PARAMS
-        PARAMS = RefineParams(tolerance=args.tolerance)
+    # the refinement's settings of every tracker here (``--tolerance`` replaces the default)
+    params = RefineParams() if args.tolerance is None else RefineParams(tolerance=args.tolerance)
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]
     if args.seeds is not None:
         print("particles  from scratch + refinement over noise seeds (each seed's median time)")
         for rows, cols in sizes:
-            print(bench_seeds(rows, cols, args.repeats, args.curvature, args.seeds), flush=True)
+            print(bench_seeds(rows, cols, args.repeats, args.curvature, args.seeds, params), flush=True)
         return
     if args.warm:
         print("particles  one tracking frame from the noise-free shape (time, RMSE)")
         for rows, cols in sizes:
-            print(bench_warm(rows, cols, args.curvature), flush=True)
+            print(bench_warm(rows, cols, args.curvature, params), flush=True)
         return
     print("particles  from scratch (median time, RMSE)")
     for rows, cols in sizes:
-        print(bench(rows, cols, args.repeats if rows * cols < 1000 else max(1, args.repeats // 2), args.curvature))
+        repeats = args.repeats if rows * cols < 1000 else max(1, args.repeats // 2)
+        print(bench(rows, cols, repeats, args.curvature, params))
 
 
 if __name__ == "__main__":
