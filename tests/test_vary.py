@@ -316,6 +316,11 @@ def test_an_excursion_past_a_joint_limit_is_not_planned(monkeypatch: pytest.Monk
     s = load_scenario("shoe-sole", overrides={"vary": vary, "noise": {"sigma_px": 0.0}})
     r = simulate(s, seed=106)
     assert r.stopped != "ik" and r.converged and r.final_max_servo_error_mm <= s.tolerance_mm  # measured
+    assert r.excursions is not None and r.excursions["refused"] >= 1 and r.excursions["searches"] >= 1
+    assert json.loads(json.dumps(r.to_dict()))["excursions"] == r.excursions
     monkeypatch.setattr(ArmsReach, "__call__", lambda self, path: True)  # no check: as before it
     unchecked = simulate(s, seed=106)
     assert unchecked.stopped == "ik" and "cannot reach its next pose (joint_limits" in unchecked.message
+    assert unchecked.excursions is not None and unchecked.excursions["refused"] == 0
+    fsi = load_scenario("shoe-sole", overrides={"control": {"method": "fsi"}})
+    assert simulate(fsi, seed=0, iterations=3).excursions is None  # Algorithm 2 plans no excursion

@@ -192,7 +192,7 @@ def servo_cell(
         if bar is not None:
             bar.close()
         cell.robot.robot.stop("converged" if converged else (message or "loop ended"))
-    run = _finish(cell, records, true_traj, q_traj, start, initial_err, converged, stopped, message, late)
+    run = _finish(cell, records, true_traj, q_traj, start, initial_err, converged, stopped, message, late, step)
     run.stopped_at = None if converged else stopped_at
     run.lost_frames = lost_total
     return run
@@ -236,6 +236,7 @@ def _finish(
     stopped: str | None,
     message: str,
     late: int,
+    step: ServoStep,
 ) -> CellRun:
     done = [r for r in records if r.completed]
     if records and not records[-1].completed:  # the failed iteration repeats the last servo error
@@ -254,6 +255,7 @@ def _finish(
         converged=converged,
         stopped=stopped,
         message=message,
+        controller=step.controller,
     )
     rt = [t * 1e3 for link in cell.links for t in link.round_trip_s]
     commands = [vars(c) for c in cell.robot.log]

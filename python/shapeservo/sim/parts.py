@@ -86,10 +86,12 @@ def servo_result(
     stopped: str | None,
     message: str,
     diverged: bool = False,
+    controller: Controller | None = None,
 ) -> ServoResult:
     """The result of a run from its records, the true shapes ``true`` and the joint angles ``q`` before and
     after each completed iteration; an unconverged run's message says so (after a stop's or a divergence's
-    message), and the buckle notes of ``start`` go first."""
+    message), and the buckle notes of ``start`` go first. With a predictive ``controller`` its excursion
+    searches and the best-scored plans it refused as out of the arms' reach are recorded (``excursions``)."""
     desired = start.desired
     result = ServoResult.from_records(
         records,
@@ -109,6 +111,8 @@ def servo_result(
             f"not converged after {result.iterations} iterations: final max servo error "
             f"{result.final_max_servo_error_mm:.2f} mm > {st.scenario.tolerance_mm:g} mm"
         )
+    if isinstance(controller, PredictiveController):
+        result.excursions = {"searches": controller.searches, "refused": controller.infeasible}
     branch_notes(result, start)
     return result
 

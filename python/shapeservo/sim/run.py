@@ -211,6 +211,7 @@ def _run(
         stopped=run.stopped,
         message=run.message,
         diverged=run.diverged,
+        controller=step.controller,
     )
 
 
