@@ -76,8 +76,17 @@ def test_an_excursion_the_robots_cannot_follow_is_not_chosen(a4) -> None:
     np.testing.assert_array_equal(same.camera_from_target, best.camera_from_target)  # the check alone changes nothing
     assert len(checked) == 1 and free.infeasible == 0  # the best-scored candidate passed: nothing else was checked
     none, stay = plan(lambda path: False)
-    assert none.infeasible == 1  # measured: one candidate scores better than staying here
+    # measured: one even excursion scores better than staying here, and 2 uneven ones (each gripper its own bend)
+    assert none.infeasible == 3
     np.testing.assert_allclose(stay.camera_from_target, none.goal_poses(a4.desired_shape), atol=1e-12)  # it stays
+    calls: list[int] = []
+    uneven, bent = plan(lambda path: calls.append(1) or len(calls) > 1)  # the even one refused: an uneven one
+    assert uneven.infeasible == 1 and len(calls) == 2 and uneven._plan.vias
+    assert not np.allclose(bent.camera_from_target, best.camera_from_target)
+    assert not np.allclose(bent.camera_from_target, none.goal_poses(a4.desired_shape))
+    turns = [np.linalg.inv(p) @ v for p, v in zip(poses, uneven._plan.vias[0], strict=True)]
+    angles = [np.degrees(np.arccos(np.clip((np.trace(r[:3, :3]) - 1) / 2, -1, 1))) for r in turns]
+    assert abs(angles[0] - angles[1]) > 1.0  # the grippers bend by different amplitudes
     # without a cost per step all 15 candidates score better than staying: refusing the best takes the next
     top, first = plan(None, 0.0)
     seen: list[list[np.ndarray]] = []

@@ -26,11 +26,14 @@ numbers are involved: the same tracked shapes give the same commands.
 A plan the robots cannot follow is no plan: with ``feasible`` (a check of a path of gripper poses,
 e.g. :class:`~shapeservo.sim.loop.ArmsReach`: the arms' inverse kinematics along it, as the loop
 will do it) the search takes the best-scored candidate that passes, checked in order of score, so
-that where the best one is feasible the choice is what it was without the check.
+that where the best one is feasible the choice is what it was without the check. Where every candidate
+that would help fails it, uneven excursions (each gripper its own bend amplitude) are scored and checked
+the same way: an arm near a joint limit can often bend less while the other bends more.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -271,13 +274,28 @@ class PredictiveController:
         grow = range(1, extra + 1)
         tilts = sorted({*p.tilts_rad, *(min(max(p.tilts_rad) * (1 + 0.33 * k), p.max_tilt_rad) for k in grow)})
         pulls = sorted({*p.pulls_m, *(min(max(p.pulls_m) * (1 + 0.5 * k), p.max_pull_m) for k in grow)})
-        vias = []
-        for a in tilts:
-            for b in pulls:
-                out = np.concatenate([dirs[:, :3] * b, dirs[:, 3:] * a], axis=1)
-                back = np.concatenate([dirs[:, :3] * 0.0, dirs[:, 3:] * a], axis=1)
-                vias.append([self._moved(poses, out), self._moved(poses, back)] if b > 0 else [self._moved(poses, out)])
-        return vias
+        return [self._excursion(poses, dirs, np.full(len(poses), a), b) for a in tilts for b in pulls]
+
+    def _uneven(self, poses: FloatArray, dirs: FloatArray) -> list[list[FloatArray]]:
+        """Excursions whose grippers bend by different amplitudes (each 0 or one of ``tilts_rad``; all equal
+        left out: those are :meth:`_candidates`'), for up to 3 grippers: tried when every even excursion
+        predicted to help was refused as out of reach (an arm near a joint limit can often bend less while
+        the other bends more)."""
+        p = self.params
+        if not 2 <= len(poses) <= 3:
+            return []
+        amps = sorted({0.0, *p.tilts_rad})
+        combos = [np.array(c) for c in itertools.product(amps, repeat=len(poses)) if len(set(c)) > 1]
+        return [self._excursion(poses, dirs, a, b) for a in combos for b in p.pulls_m]
+
+    def _excursion(self, poses: FloatArray, dirs: FloatArray, amps: FloatArray, pull: float) -> list[FloatArray]:
+        """The via poses of bending gripper i by ``amps[i]`` and pulling by ``pull``: [out, back], out = bend
+        and pull, back = the bend alone (the pull is undone first, with the grippers still bent toward the
+        desired buckle, then the bend); [out] without a pull."""
+        bend = dirs[:, 3:] * amps[:, None]
+        out = np.concatenate([dirs[:, :3] * pull, bend], axis=1)
+        back = np.concatenate([dirs[:, :3] * 0.0, bend], axis=1)
+        return [self._moved(poses, out), self._moved(poses, back)] if pull > 0 else [self._moved(poses, out)]
 
     @staticmethod
     def _moved(poses: FloatArray, twists: FloatArray) -> FloatArray:
@@ -287,22 +305,42 @@ class PredictiveController:
         """The best excursion (or staying put) by predicted final distance to ``d``."""
         stay = self.predict(x, [goal])
         staying = _Plan([], stay, _rms(stay, d))
-        better: list[tuple[_Plan, list[FloatArray]]] = []  # the candidates predicted to end nearer than staying
-        for vias in self._candidates(poses, self._directions(x, d, poses, goal)):
+        dirs = self._directions(x, d, poses, goal)
+        better = self._better(x, d, poses, goal, self._candidates(poses, dirs), staying.cost)
+        self.searches += 1
+        plan = self._first_feasible(better)
+        if plan is None and better and self.feasible is not None:  # every one that would help is out of reach
+            plan = self._first_feasible(self._better(x, d, poses, goal, self._uneven(poses, dirs), staying.cost))
+        return plan or staying
+
+    def _better(
+        self,
+        x: FloatArray,
+        d: FloatArray,
+        poses: FloatArray,
+        goal: FloatArray,
+        candidates: list[list[FloatArray]],
+        bar: float,
+    ) -> list[tuple[_Plan, list[FloatArray]]]:
+        """The plans of ``candidates`` (via poses) predicted to end nearer ``d`` than ``bar``, with their paths."""
+        out = []
+        for vias in candidates:
             path = self._path(poses, [*vias, goal])
             pred = self.predict(x, path)
             cost = _rms(pred, d) + self.params.step_cost_m * len(path)
-            if cost < staying.cost:
-                better.append((_Plan(vias, pred, cost), path))
-        self.searches += 1
-        # best score first, the first of equal scores first (the plan taken before ``feasible`` existed);
-        # once one passes, the rest are not checked
-        for k in sorted(range(len(better)), key=lambda k: (better[k][0].cost, k)):
-            plan, path = better[k]
+            if cost < bar:
+                out.append((_Plan(vias, pred, cost), path))
+        return out
+
+    def _first_feasible(self, plans: list[tuple[_Plan, list[FloatArray]]]) -> _Plan | None:
+        """The best-scored of ``plans`` that ``feasible`` passes (the first of equal scores first, the plan taken
+        before ``feasible`` existed; once one passes, the rest are not checked), else None."""
+        for k in sorted(range(len(plans)), key=lambda k: (plans[k][0].cost, k)):
+            plan, path = plans[k]
             if self.feasible is None or self.feasible(path):
                 return plan
             self.infeasible += 1
-        return staying
+        return None
 
 
 def _normal(pts: FloatArray) -> FloatArray:
