@@ -177,6 +177,8 @@ def test_the_seeds_of_a_varied_sweep_are_different_experiments(tmp_path: Path) -
         assert float(line["varied.true_bending"]) == d["varied"]["true_bending"]
         assert line["set.vary.desired_position_m"] in ("0.0", "0.02") and line["status"] == d["sweep"]["status"]
         assert float(line["final_max_servo_error_mm"]) == d["final_max_servo_error_mm"]
+        assert int(line["excursions.searches"]) == d["excursions"]["searches"] >= 1  # a4-sheet crosses by one
+        assert int(line["excursions.refused"]) == d["excursions"]["refused"]
         for arm in ("left", "right"):
             offset = np.linalg.norm(d["varied"]["desired_offset_m"][arm]) * 1000
             assert float(line[f"varied.desired_offset_mm.{arm}"]) == pytest.approx(offset, rel=1e-12)

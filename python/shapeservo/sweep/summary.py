@@ -225,6 +225,8 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
     The draw's columns: ``varied.attempt``, ``varied.true_bending`` and, per configuration the draw moved
     (``desired``, ``initial``) and arm, ``varied.CONFIG_offset_mm.ARM`` (the length of the patch's offset)
     and ``varied.CONFIG_turn_deg.ARM``; empty for a run without a draw (no ``[vary]``, or a crash before one).
+    Then ``excursions.searches`` and ``excursions.refused`` (the predictive controller's; empty for
+    Algorithm 2 or a run without a result).
     """
     runs = [(label, seed, d) for label, rs in records.items() for seed, d in rs]
     keys = list(dict.fromkeys(k for _, _, d in runs for k in d["sweep"]["assignments"]))
@@ -235,7 +237,8 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
     ]
     drawn = ["varied.attempt", "varied.true_bending"]
     drawn += [f"varied.{which}_{what}.{arm}" for which, arm in moved for what in ("offset_mm", "turn_deg")]
-    header = [*_RUN_COLUMNS[:2], *(f"set.{k}" for k in keys), *_RUN_COLUMNS[2:], *drawn, "message", "folder"]
+    planned = ["excursions.searches", "excursions.refused"]
+    header = [*_RUN_COLUMNS[:2], *(f"set.{k}" for k in keys), *_RUN_COLUMNS[2:], *drawn, *planned, "message", "folder"]
     rows = []
     for label, seed, d in runs:
         meta, v = d["sweep"], d.get("varied") or {}
@@ -248,6 +251,8 @@ def run_rows(records: Records, folders: Mapping[tuple[str, int], str]) -> tuple[
                 "" if offset is None else 1000.0 * math.hypot(*offset),
                 v.get(f"{which}_turn_deg", {}).get(arm, ""),
             ]
+        ex = d.get("excursions") or {}
+        row += [ex.get("searches", ""), ex.get("refused", "")]
         rows.append([*row, meta["message"], folders[label, seed]])
     return header, rows
 
