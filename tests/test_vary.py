@@ -274,6 +274,8 @@ def test_simulate_prints_the_draw_and_refuses_a_bad_vary_in_one_line(tmp_path: P
     assert shown is not None, p.stdout
     assert float(shown[1]) == pytest.approx(v["true_bending"], abs=5e-4)
     assert float(shown[2]) == pytest.approx(np.linalg.norm(v["desired_offset_m"]["left"]) * 1000, abs=0.05)
+    refused = json.loads((out / "result.json").read_text())["excursions"]["refused"]
+    assert refused == 0 and "excursions:" not in p.stdout  # said only when a plan was refused
     (tmp_path / "bad.toml").write_text(text + "\n[vary]\ndesired_position_m = -1.0\n")
     bad = subprocess.run(
         [sys.executable, "-m", "shapeservo", "simulate", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "b")],
@@ -326,3 +328,32 @@ def test_an_excursion_past_a_joint_limit_is_not_planned(monkeypatch: pytest.Monk
     assert unchecked.excursions is not None and unchecked.excursions["refused"] == 0
     fsi = load_scenario("shoe-sole", overrides={"control": {"method": "fsi"}})
     assert simulate(fsi, seed=0, iterations=3).excursions is None  # Algorithm 2 plans no excursion
+
+
+def test_simulate_says_how_many_planned_excursions_were_out_of_reach(tmp_path: Path) -> None:
+    text = (
+        (resources.files("shapeservo") / "scenarios" / "shoe-sole.toml")
+        .read_text()
+        .replace("sigma_px = 3.0", "sigma_px = 0.0")
+    )
+    vary = "\n[vary]\ndesired_position_m = 0.02\ndesired_rotation_deg = 10.0\ntrue_bending = [0.3, 1.0]\n"
+    (tmp_path / "v.toml").write_text(text + vary)
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "shapeservo",
+        "simulate",
+        str(tmp_path / "v.toml"),
+        "--seed",
+        "161",
+        "--out",
+        str(out),
+        "-q",
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert p.returncode == 0, p.stderr
+    ex = json.loads((out / "result.json").read_text())["excursions"]
+    assert ex["refused"] >= 1  # measured: 1 search, 10 plans refused, then converged
+    line = f"excursions: {ex['searches']} searches; {ex['refused']} planned excursions not started because an arm's IK"
+    assert line in p.stdout and "seed 161: converged" in p.stdout

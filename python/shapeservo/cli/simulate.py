@@ -89,6 +89,12 @@ def run(args: argparse.Namespace) -> int:
             if f"{which}_offset_m" in v
         ]
         print(f"[vary] drew (draw {v['attempt']}): world beta {v['true_bending']:.3f}; " + "; ".join(moves))
+    if result.excursions is not None and result.excursions["refused"]:
+        ex = result.excursions
+        print(
+            f"excursions: {ex['searches']} searches; {ex['refused']} planned excursions not started because an "
+            "arm's IK could not follow them"
+        )
     if result.detected_per_iteration:
         det = sorted(result.detected_per_iteration)
         print(
