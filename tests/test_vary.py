@@ -238,29 +238,19 @@ def test_what_cannot_be_varied_is_refused(tmp_path: Path) -> None:
         simulate(varied(), seed=0, setup=st, iterations=1)
 
 
+def _simulate_cli(toml: Path, seed: int, out: Path) -> subprocess.CompletedProcess[str]:
+    """``shapeservo simulate TOML --seed SEED --out OUT -q`` as a user runs it; it must succeed."""
+    cmd = [sys.executable, "-m", "shapeservo", "simulate", str(toml), "--seed", str(seed), "--out", str(out), "-q"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert p.returncode == 0, p.stderr
+    return p
+
+
 def test_simulate_prints_the_draw_and_refuses_a_bad_vary_in_one_line(tmp_path: Path) -> None:
     text = (resources.files("shapeservo") / "scenarios" / "a4-sheet.toml").read_text()
     (tmp_path / "v.toml").write_text(text + "\n[vary]\ndesired_position_m = 0.02\ntrue_bending = [0.3, 1.0]\n")
     out = tmp_path / "run"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "shapeservo",
-            "simulate",
-            str(tmp_path / "v.toml"),
-            "--seed",
-            "5",
-            "--out",
-            str(out),
-            "-q",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert p.returncode == 0, p.stderr
+    p = _simulate_cli(tmp_path / "v.toml", 5, out)
     v = json.loads((out / "result.json").read_text())["varied"]
     assert (
         v
@@ -339,20 +329,7 @@ def test_simulate_says_how_many_planned_excursions_were_out_of_reach(tmp_path: P
     vary = "\n[vary]\ndesired_position_m = 0.02\ndesired_rotation_deg = 10.0\ntrue_bending = [0.3, 1.0]\n"
     (tmp_path / "v.toml").write_text(text + vary)
     out = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "shapeservo",
-        "simulate",
-        str(tmp_path / "v.toml"),
-        "--seed",
-        "161",
-        "--out",
-        str(out),
-        "-q",
-    ]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
-    assert p.returncode == 0, p.stderr
+    p = _simulate_cli(tmp_path / "v.toml", 161, out)
     ex = json.loads((out / "result.json").read_text())["excursions"]
     assert ex["refused"] >= 1  # measured: 1 search, 10 plans refused, then converged
     line = f"excursions: {ex['searches']} searches; {ex['refused']} planned excursions not started because an arm's IK"
