@@ -335,8 +335,7 @@ class PredictiveController:
     def _first_feasible(self, plans: list[tuple[_Plan, list[FloatArray]]]) -> _Plan | None:
         """The best-scored of ``plans`` that ``feasible`` passes (the first of equal scores first, the plan taken
         before ``feasible`` existed; once one passes, the rest are not checked), else None."""
-        for k in sorted(range(len(plans)), key=lambda k: (plans[k][0].cost, k)):
-            plan, path = plans[k]
+        for plan, path in sorted(plans, key=lambda p: p[0].cost):  # a stable sort: equal scores keep their order
             if self.feasible is None or self.feasible(path):
                 return plan
             self.infeasible += 1

@@ -172,10 +172,16 @@ class VarySpec:
         }
 
     @property
+    def moved(self) -> tuple[str, ...]:
+        """The configurations whose patch poses are drawn (``"initial"``, ``"desired"``, in that order)."""
+        b = self.pose_bounds
+        return tuple(w for w in ("initial", "desired") if b[f"{w}_position_m"] > 0 or b[f"{w}_rotation_deg"] > 0)
+
+    @property
     def active(self) -> bool:
         """Whether anything is drawn (a range of one value draws nothing)."""
         b = self.true_bending
-        return any(x > 0 for x in self.pose_bounds.values()) or (b is not None and b[0] < b[1])
+        return bool(self.moved) or (b is not None and b[0] < b[1])
 
 
 def _spec(cls: Any, table: Any) -> Any:

@@ -114,7 +114,7 @@ def draw(s: Scenario, rng: np.random.Generator, *, attempt: int = 1) -> Draw:
         lo, hi = v.true_bending
         beta = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
     initial, initial_moves = s.initial.patches, None
-    if v.initial_position_m > 0 or v.initial_rotation_deg > 0:
+    if "initial" in v.moved:
         initial, initial_moves = _move(s, s.initial.patches, rng, v.initial_position_m, v.initial_rotation_deg)
     drawn = replace(
         s,
@@ -151,18 +151,17 @@ def varied_setup(s: Scenario, seed: int) -> tuple[ServoSetup, Draw]:
     Raises:
         InputError: :data:`MAX_DRAWS` draws in a row stretched the sheet or were out of an arm's reach.
     """
-    bounds = s.vary.pose_bounds
+    moved = s.vary.moved
     rng = np.random.default_rng([seed, VARY_STREAM])
-    if not any(x > 0 for x in bounds.values()):  # only beta is drawn: the poses are the scenario's, checked as such
+    if not moved:  # only beta is drawn: the poses are the scenario's, checked as such
         d = draw(s, rng)
         return build_setup(d.scenario), d
     rest = template_of(s.template, s.template.true_bending).rest
-    # only what the draw moves is checked: a configuration it leaves alone is the scenario's as written
-    # (shoe-sole's initial one holds its sheet 0.1 mm beyond rest, which the world settles as without [vary])
-    moved = tuple(w for w in ("initial", "desired") if bounds[f"{w}_position_m"] > 0 or bounds[f"{w}_rotation_deg"] > 0)
     last = ""
     for attempt in range(1, MAX_DRAWS + 1):
         d = draw(s, rng, attempt=attempt)
+        # only what the draw moves is checked: a configuration it leaves alone is the scenario's as written
+        # (shoe-sole's initial one holds its sheet 0.1 mm beyond rest, which the world settles as without [vary])
         stretch = overstretch_m(d.scenario, rest, moved)
         if stretch > STRETCH_TOL_M:
             last = f"the drawn patch poses would stretch the sheet by {stretch * 1000:.1f} mm"
@@ -171,7 +170,7 @@ def varied_setup(s: Scenario, seed: int) -> tuple[ServoSetup, Draw]:
             return build_setup(d.scenario), d
         except UnreachableError as exc:
             last = str(exc)
-    active = ", ".join(f"vary.{k} = {x:g}" for k, x in bounds.items() if x > 0)
+    active = ", ".join(f"vary.{k} = {x:g}" for k, x in s.vary.pose_bounds.items() if x > 0)
     raise InputError(
         f"vary: {MAX_DRAWS} draws of seed {seed} were all out of reach or stretched the sheet (the last: {last}); "
         f"lower {active}"
