@@ -155,6 +155,8 @@ def check_outputs(command: str, cwd: Path) -> None:
         assert result["final_max_servo_error_mm"] <= 1.0  # a4-sheet's tolerance_mm
         assert all((out / f).stat().st_size > 1000 for f in ("errors.png", "shapes.png", "trajectory.npz"))
         assert a.record is None or (cwd / a.record).stat().st_size > 1000
+        assert a.sets in ([], ["noise.sigma_px=0"]), a.sets  # the README's two simulate lines
+        assert result["overrides"] == ({"noise.sigma_px": 0} if a.sets else {})
     elif a.command == "sweep":
         rows = _json(cwd / a.out / "summary.json")["rows"]
         vary = " vary.desired_position_m=0.02"

@@ -142,3 +142,56 @@ def test_cli_default_folders_differ_per_perception(tmp_path: Path, monkeypatch: 
     main(["simulate", "shoe-sole", "--iterations", "1", "-q"])
     main(["simulate", "shoe-sole", "--iterations", "1", "--perception", "images", "-q"])
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["shoe-sole-images-seed0", "shoe-sole-seed0"]
+
+
+def test_cli_set_changes_a_key_as_the_scenario_file_would(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--set noise.sigma_px=0`` runs what a scenario with that value runs, and result.json says what was set."""
+    monkeypatch.chdir(tmp_path)
+    args = ["simulate", "a4-sheet", "--iterations", "6", "-q"]
+    assert main([*args, "--set", "noise.sigma_px=0", "--set", "tracker.damping=0.3"]) == 1
+    folder = tmp_path / "runs" / "a4-sheet-noise.sigma_px=0__tracker.damping=0.3-seed0"
+    d = json.loads((folder / "result.json").read_text())
+    assert d["overrides"] == {"noise.sigma_px": 0, "tracker.damping": 0.3}
+    s = load_scenario("a4-sheet")
+    same = simulate(replace(s, sigma_px=0.0, tracker=replace(s.tracker, damping=0.3)), iterations=6)
+    assert d["max_servo_error_mm"] == same.max_servo_error_mm
+    assert d["max_tracking_error_mm"] == same.max_tracking_error_mm
+    plain = simulate(s, iterations=6)
+    assert plain.overrides == {} and plain.max_tracking_error_mm != same.max_tracking_error_mm
+
+
+@pytest.mark.parametrize(
+    ("sets", "message"),
+    [
+        (["noise.sigma=0"], "--set noise.sigma: unknown scenario key; valid keys: arms, camera.K"),
+        (["noise.sigma_px=-1"], "--set noise.sigma_px=-1: noise.sigma_px = -1 is out of range: must be >= 0.0"),
+        (["noise.sigma_px=0,3"], "--set noise.sigma_px: one value per key in simulate (several: shapeservo sweep"),
+        (["noise.sigma_px=0", "noise.sigma_px=1"], "--set noise.sigma_px is given 2 times; give it once"),
+        (["seed=3"], "--set seed: use --seed"),
+        (["noise.sigma_px"], "--set 'noise.sigma_px' must be KEY=VALUE"),
+        (["noise.sigma_px=abc"], "--set noise.sigma_px=abc: values must be TOML"),
+    ],
+)
+def test_cli_set_refuses_bad_input_before_the_run(
+    sets: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    assert main(["simulate", "a4-sheet", *(a for s in sets for a in ("--set", s)), "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"shapeservo: error: {message}"), err
+    assert not out.exists()
+
+
+def test_an_incomplete_scenario_file_lists_every_missing_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text('[control]\nlam = "abc"\n')
+    assert main(["simulate", str(path), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(
+        f"shapeservo: error: scenario {path}: missing keys name, template, camera, noise, arms, initial, desired "
+        "(and 1 more); a scenario file has every table: start from a built-in one ("
+    ), err
+    builtin_dir = Path(err.rsplit("(", 1)[1].rstrip(")"))
+    assert (builtin_dir / "a4-sheet.toml").is_file()  # the folder the message names has the built-ins

@@ -276,7 +276,8 @@ def test_simulate_prints_the_draw_and_refuses_a_bad_vary_in_one_line(tmp_path: P
     )
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     assert bad.stderr.strip().splitlines() == [
-        "shapeservo: error: vary.desired_position_m = -1.0 is out of range: must be >= 0.0"
+        f"shapeservo: error: scenario {tmp_path / 'bad.toml'}: vary.desired_position_m = -1.0 is out of range: "
+        "must be >= 0.0"
     ], bad.stderr
     assert not (tmp_path / "b").exists()
 

@@ -30,7 +30,7 @@ each arm's desired (and initial) patch pose moved and turned within the given bo
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, cast
@@ -213,6 +213,8 @@ class Scenario:
     seed: int = 0
     tolerance_mm: float = 1.0
     source: str = ""
+    #: The keys that ``load_scenario(..., overrides=...)`` set (dotted, e.g. ``noise.sigma_px``) and their values.
+    overrides: tuple[tuple[str, Any], ...] = ()
 
     @property
     def camera_from_world(self) -> FloatArray:
@@ -254,7 +256,24 @@ def load_scenario(name_or_path: str | Path, *, overrides: dict[str, Any] | None 
         raise InputError(f"scenario {src}: arrays or tables nested too deeply") from None
     if overrides:
         data = _merge(data, overrides)
-    return parse_scenario(data, source=src, base_dir=path.parent if path.is_file() else None)
+    try:
+        scenario = parse_scenario(data, source=src, base_dir=path.parent if path.is_file() else None)
+    except InputError as exc:
+        if not path.is_file():  # a built-in: its name is the whole context
+            raise
+        hint = ""
+        if str(exc).startswith("missing key"):
+            hint = f"; a scenario file has every table: start from a built-in one ({_scenario_dir()})"
+        raise InputError(f"scenario {src}: {exc}{hint}") from exc
+    return replace(scenario, overrides=tuple(_dotted(overrides or {})))
+
+
+def _dotted(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"noise": {"sigma_px": 0}}`` -> ``[("noise.sigma_px", 0)]``."""
+    out: list[tuple[str, Any]] = []
+    for k, v in table.items():
+        out.extend(_dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else [(f"{prefix}{k}", v)])
+    return out
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

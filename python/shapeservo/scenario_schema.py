@@ -371,4 +371,8 @@ def validate(data: Any) -> ScenarioFile:
         return ScenarioFile.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
+        missing = [_key(tuple(e["loc"])) for e in errors if e["type"] == "missing"]
+        if errors[0]["type"] == "missing" and len(missing) > 1:  # every missing key at once
+            more = len(errors) - len(missing)
+            raise InputError(f"missing keys {', '.join(missing)}" + (f" (and {more} more)" if more else "")) from None
         raise InputError(_message(errors[0]) + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else "")) from None

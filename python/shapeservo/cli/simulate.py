@@ -6,12 +6,20 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from shapeservo.cli._recording import add_recording_arguments, recorder_from_args
 
+if TYPE_CHECKING:
+    from shapeservo.scenario import Scenario
+    from shapeservo.sweep.spec import Combination
+
 NAME = "simulate"
 HELP = "closed-loop shape servoing of a built-in scenario or a TOML file"
-EXAMPLE = "shapeservo simulate a4-sheet --seed 3 --out runs/a4 --record runs/a4.rrd"
+EXAMPLE = "shapeservo simulate a4-sheet --seed 3 --set noise.sigma_px=0 --out runs/a4 --record runs/a4.rrd"
+
+#: Keys that have their own option, or that name the run.
+_RESERVED = {"seed": "use --seed", "name": "a run keeps the scenario's name"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,7 +29,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the scenario's)")
     p.add_argument(
-        "--out", help="output directory (default runs/NAME-seedN, runs/NAME-images-seedN with --perception images)"
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help='set a scenario key to a TOML value (repeatable), e.g. noise.sigma_px=0 or control.method="fsi"; '
+        "checked like the scenario file",
+    )
+    p.add_argument(
+        "--out",
+        help="output directory (default runs/NAME-seedN; runs/NAME-images-seedN with --perception images; "
+        "the --set keys and values before -seedN)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out folder, --record, --video")
     p.add_argument(
@@ -41,18 +60,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
 
+def _scenario(name_or_path: str, sets: list[str]) -> tuple[Scenario, Combination]:
+    """The scenario with the ``--set`` assignments applied (one value each, keys checked as ``sweep`` does)."""
+    from shapeservo.errors import InputError
+    from shapeservo.scenario import load_scenario
+    from shapeservo.sweep.spec import check_keys, combinations, parse_set, resolve_scenario
+
+    specs = [parse_set(text, reserved=_RESERVED) for text in sets]
+    keys = [spec.key for spec in specs]
+    for spec in specs:
+        if keys.count(spec.key) > 1:
+            raise InputError(f"--set {spec.key} is given {keys.count(spec.key)} times; give it once")
+        if len(spec.values) > 1:
+            raise InputError(
+                f"--set {spec.key}: one value per key in simulate "
+                f"(several: shapeservo sweep ... --set {spec.key}=V1,V2)"
+            )
+    if not specs:
+        return load_scenario(name_or_path), combinations([])[0]
+    source = resolve_scenario(name_or_path)
+    check_keys(source, specs)
+    (combo,) = combinations(specs)
+    try:
+        return load_scenario(name_or_path, overrides=combo.overrides()), combo
+    except InputError as exc:
+        raise InputError(f"--set {combo.label}: {exc}") from exc
+
+
 def run(args: argparse.Namespace) -> int:
     from shapeservo._io import check_output
     from shapeservo.errors import InputError
-    from shapeservo.scenario import load_scenario
     from shapeservo.servo import simulate
 
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed} must be an integer >= 0")
-    scenario = load_scenario(args.scenario)
+    scenario, combo = _scenario(args.scenario, args.sets)
     seed = args.seed if args.seed is not None else scenario.seed
     mode = "" if args.perception == "synthetic" else f"-{args.perception}"
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}{mode}-seed{seed}"
+    sets = f"-{combo.name}" if combo.assignments else ""
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}{mode}{sets}-seed{seed}"
     check_output(out, overwrite=args.overwrite)
     recorder = recorder_from_args(args, fps=args.fps)  # --record / --video checked before the run too
     try:
@@ -69,8 +115,9 @@ def run(args: argparse.Namespace) -> int:
         )
     finally:
         recorder.close()
+    label = f" ({combo.label})" if combo.assignments else ""
     print(
-        f"{result.scenario} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "
+        f"{result.scenario}{label} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "
         f"{result.iterations} iterations; final max servo error {result.final_max_servo_error_mm:.3f} mm, "
         f"final max tracking error {result.final_max_tracking_error_mm:.3f} mm; median loop "
         f"{result.loop_ms_median:.2f} ms (tracking {result.tracking_ms_median:.2f}, control "

@@ -95,6 +95,7 @@ class ServoResult:
     desired_branch_swapped: bool = False
     desired_branch_distance_mm: float = float("nan")
     varied: dict[str, Any] | None = None  # what the seed drew ([vary], shapeservo.sim.vary); None: nothing
+    overrides: dict[str, Any] = field(default_factory=dict)  # the scenario keys set on top of its file (--set)
     excursions: dict[str, int] | None = None  # predictive: searches, and best plans refused as out of reach
     trajectory: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     records: list[IterationRecord] = field(default_factory=list, repr=False)

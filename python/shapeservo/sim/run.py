@@ -126,6 +126,7 @@ def simulate(
     result = _run(st, seed, n_iter, view, progress, recorder)
     if drawn is not None:
         result.varied = drawn.summary()
+    result.overrides = dict(s.overrides)
     if out_dir is not None:
         from shapeservo.sim.outputs import write_outputs
 

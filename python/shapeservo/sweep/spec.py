@@ -50,7 +50,7 @@ __all__ = [
     "run_folder",
 ]
 
-_RESERVED = {"seed": "use --seeds", "name": "a sweep keeps the scenario's name"}
+_RESERVED = {"seed": "cannot be swept (use --seeds)", "name": "cannot be swept (a sweep keeps the scenario's name)"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"  # the built-ins (a plain folder of the package)
 
@@ -84,14 +84,14 @@ class SetSpec:
     values: tuple[Any, ...]
 
 
-def parse_set(text: str) -> SetSpec:
-    """``"control.lam=0.2,0.3"`` -> ``SetSpec("control.lam", (0.2, 0.3))``."""
+def parse_set(text: str, *, reserved: Mapping[str, str] = _RESERVED) -> SetSpec:
+    """``"control.lam=0.2,0.3"`` -> ``SetSpec("control.lam", (0.2, 0.3))``; ``reserved`` keys are refused."""
     key, sep, rhs = str(text).partition("=")
     key = key.strip()
     if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
         raise InputError(f"--set {text!r} must be KEY=VALUE[,VALUE...] with a dotted key, e.g. control.lam=0.2,0.3")
-    if key in _RESERVED:
-        raise InputError(f"--set {key}: cannot be swept ({_RESERVED[key]})")
+    if key in reserved:
+        raise InputError(f"--set {key}: {reserved[key]}")
     if not rhs.strip():
         raise InputError(f"--set {key}= has no value")
     try:
