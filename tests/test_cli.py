@@ -156,6 +156,20 @@ def test_eval_sft_missing_file_fails_cleanly(tmp_path) -> None:
     assert out.stdout == ""
 
 
+def test_bad_input_prints_one_line_and_nothing_else(tmp_path) -> None:
+    """No description of a run that will not happen, no OpenCV log line beside the package's message."""
+    demo = run_cli("demo", "--frames", "-1")
+    assert demo.returncode == 2 and demo.stdout == ""
+    assert demo.stderr.strip().splitlines() == ["shapeservo: error: frames = -1 is out of range: >= 1 and <= 1000000"]
+    missing = tmp_path / "view.png"
+    args = ("--board", "chessboard", "--cols", "10", "--rows", "7", "--square", "0.025", "--out", str(tmp_path / "c"))
+    cal = run_cli("calibrate", str(missing), *args)
+    assert cal.returncode == 2 and cal.stdout == ""
+    assert cal.stderr.strip().splitlines() == [
+        f"shapeservo: error: cannot read image {missing}: it does not exist or is not a file"
+    ]
+
+
 def test_eval_sft_bad_beta_fails_cleanly(synthetic_npz) -> None:
     path, _ = synthetic_npz
     out = run_cli("eval-sft", str(path), "--beta", "1.5")

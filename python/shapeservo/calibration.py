@@ -212,6 +212,8 @@ def calibrate(
     for name, item in zip(names, images, strict=True):
         img: ArrayLike | None
         if isinstance(item, (str, Path)):
+            if not Path(item).is_file():  # before OpenCV, which would also log a warning of its own
+                raise InputError(f"cannot read image {item}: it does not exist or is not a file")
             img = cv2.imread(str(item), cv2.IMREAD_GRAYSCALE)
             if img is None:
                 raise InputError(f"cannot read image {item}")

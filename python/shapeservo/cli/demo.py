@@ -25,17 +25,17 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.evaluation import eval_tracking
 
     out = check_json_out(args)
-    print(
-        f"Tracking an A4 sheet (10 x 8 particles) bent from flat to curvature {args.curvature} 1/m over "
-        f"{args.frames} frames: {args.visible} random matches per frame, sigma {args.sigma} px, "
-        "two gripped 2 x 2 patches at known positions."
-    )
     report = eval_tracking(
         frames=args.frames,
         visible=args.visible,
         sigma_px=args.sigma,
         seed=args.seed,
         max_curvature=args.curvature,
+    )
+    print(  # after the run, which checks the arguments: bad input prints its one line only
+        f"Tracked an A4 sheet (10 x 8 particles) bent from flat to curvature {args.curvature} 1/m over "
+        f"{args.frames} frames: {args.visible} random matches per frame, sigma {args.sigma} px, "
+        "two gripped 2 x 2 patches at known positions."
     )
     if args.verbose:
         print(report.table(summary=False))  # the summary line follows
