@@ -170,6 +170,34 @@ def test_bad_input_prints_one_line_and_nothing_else(tmp_path) -> None:
     ]
 
 
+def test_a_camera_that_does_not_open_gets_one_line(tmp_path) -> None:
+    """Neither the start message nor OpenCV's own warnings (``OPENCV_LOG_LEVEL`` is set to ERROR) beside it."""
+    sheet = tmp_path / "sheet"
+    assert (
+        run_cli(
+            "make-template", "--rows", "4", "--cols", "5", "--width", "0.2", "--height", "0.14", "--out", str(sheet)
+        ).returncode
+        == 0
+    )
+    camera = tmp_path / "camera.yaml"
+    camera.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: [[600, 0, 320], [0, 600, 240], [0, 0, 1]]\n")
+    args = ("--template", f"{sheet}.npz", "--camera", str(camera), "--out", str(tmp_path / "o.npz"))
+    out = run_cli("track", "99", *args)
+    assert out.returncode == 2 and out.stdout == "", out.stdout
+    assert out.stderr.strip().splitlines() == ["shapeservo: error: cannot open camera 99"]
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_an_incomplete_cell_file_lists_every_missing_key(tmp_path) -> None:
+    cell = tmp_path / "cell.toml"
+    cell.write_text("loop_rate_hz = 10.0\n")
+    out = run_cli("servo", str(cell), "--out", str(tmp_path / "run"))
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        f"shapeservo: error: cell file {cell}: missing keys name, scenario, camera, links, safety"
+    ]
+
+
 def test_eval_sft_bad_beta_fails_cleanly(synthetic_npz) -> None:
     path, _ = synthetic_npz
     out = run_cli("eval-sft", str(path), "--beta", "1.5")

@@ -16,6 +16,7 @@ import pinocchio as pin
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from shapeservo import _core
+from shapeservo._schema_errors import describe
 from shapeservo._validate import FloatArray
 from shapeservo.errors import InputError, ShapeServoError
 
@@ -318,51 +319,6 @@ class ScenarioFile(_Table):
     vary: VaryTable = VaryTable()
 
 
-def _key(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-_WANT = {
-    "float_type": "must be a number",
-    "finite_number": "must be a finite number",
-    "int_type": "must be an integer",
-    "string_type": "must be a string",
-    "list_type": "must be a list",
-    "dict_type": "must be a table",
-    "model_type": "must be a table",
-    "dataclass_type": "must be a table",
-    "bool_type": "must be true or false",
-}
-
-
-def _message(err: Any) -> str:
-    loc, kind, value = tuple(err["loc"]), err["type"], err.get("input")
-    key = _key(loc)
-    if kind == "extra_forbidden":
-        return f"unknown key {key} = {value!r}"
-    if kind == "missing":
-        return f"missing key {key}"
-    if kind in _WANT:
-        return f"{key} = {value!r} {_WANT[kind]}"
-    if kind == "value_error":
-        what = str(err["ctx"]["error"])
-        if isinstance(value, dict):  # a check of a whole table
-            return f"{key or 'scenario'}: {what}"
-        return f"{key} = {value!r} {what}"
-    bound = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
-    if kind in bound:
-        limit = next(iter(err["ctx"].values()))
-        return f"{key} = {value!r} is out of range: must be {bound[kind]} {limit}"
-    if kind in ("too_short", "too_long"):
-        return f"{key} = {value!r} has the wrong length: {err['msg'].lower()}"
-    if kind == "literal_error":
-        return f"{key} = {value!r} must be one of {err['ctx']['expected']}"
-    return f"{key} = {value!r}: {err['msg']}"
-
-
 def validate(data: Any) -> ScenarioFile:
     """The checked file; raises :class:`InputError` naming the first bad key and its value."""
     if not isinstance(data, dict):
@@ -370,9 +326,4 @@ def validate(data: Any) -> ScenarioFile:
     try:
         return ScenarioFile.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors(include_url=False)
-        missing = [_key(tuple(e["loc"])) for e in errors if e["type"] == "missing"]
-        if errors[0]["type"] == "missing" and len(missing) > 1:  # every missing key at once
-            more = len(errors) - len(missing)
-            raise InputError(f"missing keys {', '.join(missing)}" + (f" (and {more} more)" if more else "")) from None
-        raise InputError(_message(errors[0]) + (f" (and {len(errors) - 1} more)" if len(errors) > 1 else "")) from None
+        raise InputError(describe(exc, "scenario")) from None

@@ -37,10 +37,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from shapeservo._schema_errors import describe
 from shapeservo.errors import InputError
 
 if sys.version_info >= (3, 11):
@@ -113,22 +114,6 @@ class CellFile(_Table):
     safety: SafetyTable
 
 
-def _key(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out
-
-
-def _message(err: Any) -> str:
-    key, kind, value = _key(tuple(err["loc"])), err["type"], err.get("input")
-    if kind == "extra_forbidden":
-        return f"unknown key {key} = {value!r}"
-    if kind == "missing":
-        return f"missing key {key}"
-    return f"{key} = {value!r}: {err['msg'].lower()}"
-
-
 def load_cell_file(name_or_path: str | Path) -> tuple[CellFile, Path]:
     """The checked cell file (a built-in name or a path) and the folder its relative paths start from."""
     path = BUILTIN_CELLS.get(str(name_or_path), Path(name_or_path))
@@ -142,6 +127,4 @@ def load_cell_file(name_or_path: str | Path) -> tuple[CellFile, Path]:
     try:
         return CellFile.model_validate(data), path.parent
     except ValidationError as exc:
-        errors = exc.errors(include_url=False)
-        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-        raise InputError(f"cell file {path}: {_message(errors[0])}{more}") from None
+        raise InputError(f"cell file {path}: {describe(exc, 'cell')}") from None

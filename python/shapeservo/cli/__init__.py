@@ -133,8 +133,11 @@ def console() -> None:
 
     Pydantic plugins are off unless ``PYDANTIC_DISABLE_PLUGINS`` says otherwise: looking for them
     scans the entry points of every installed distribution (20 ms before a scenario can be
-    validated), and the scenario models are this package's own."""
+    validated), and the scenario models are this package's own. OpenCV logs errors only unless
+    ``OPENCV_LOG_LEVEL`` says otherwise: its warnings (a camera index that does not open, an image
+    it cannot decode) would print lines of their own beside the one that names the problem."""
     os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     exit_now(main())
 
 

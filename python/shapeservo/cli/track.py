@@ -65,12 +65,12 @@ def run(args: argparse.Namespace) -> int:
     if args.matcher == "klt":
         matcher = KltMatcher(aruco, redetect_every=args.redetect_every)
     outputs += [args.record] if args.record else []
-    print(f"tracking {args.source}; writes {' and '.join(outputs)} when the run ends")
     with ExitStack() as stack:
         tmp = stack.enter_context(atomic_file(args.out, overwrite=args.overwrite))
         frames = open_source(args.source)
         if camera.size is None and (args.overlay or args.record):
             raise InputError(f"camera file {args.camera} has no image size; --overlay and --record need it")
+        print(f"tracking {args.source}; writes {' and '.join(outputs)} when the run ends")  # once it opened
         from shapeservo.viz.scene import scene_for_tracking
 
         recorder.start(scene_for_tracking(template, camera, fps=fps, image_size=camera.size or (0, 0)))
