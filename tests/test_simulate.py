@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from shapeservo.cli import main
+from shapeservo.errors import InputError
 from shapeservo.scenario import load_scenario
 from shapeservo.servo import build_setup, simulate
 
@@ -195,3 +196,18 @@ def test_an_incomplete_scenario_file_lists_every_missing_key(
     ), err
     builtin_dir = Path(err.rsplit("(", 1)[1].rstrip(")"))
     assert (builtin_dir / "a4-sheet.toml").is_file()  # the folder the message names has the built-ins
+
+
+def test_detection_jitter_without_detections_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The synthetic matches have no detections to jitter: the option is refused, not ignored."""
+    out = tmp_path / "run"
+    assert main(["simulate", "a4-sheet", "--detection-jitter", "1", "--out", str(out), "-q"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "shapeservo: error: --detection-jitter is for --perception images (the synthetic matches take noise.sigma_px)"
+    )
+    args = ["simulate", "a4-sheet", "--perception", "images", "--detection-jitter", "-1", "--out", str(out), "-q"]
+    assert main(args) == 2
+    assert "--detection-jitter -1.0 must be a number of pixels >= 0" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(InputError, match="detection_jitter_px is for perception = 'images'"):
+        simulate("a4-sheet", iterations=1, detection_jitter_px=0.5)

@@ -94,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed} must be an integer >= 0")
+    if args.detection_jitter is not None and args.perception != "images":
+        raise InputError("--detection-jitter is for --perception images (the synthetic matches take noise.sigma_px)")
+    if args.detection_jitter is not None and not args.detection_jitter >= 0:
+        raise InputError(f"--detection-jitter {args.detection_jitter} must be a number of pixels >= 0")
     scenario, combo = _scenario(args.scenario, args.sets)
     seed = args.seed if args.seed is not None else scenario.seed
     mode = "" if args.perception == "synthetic" else f"-{args.perception}"

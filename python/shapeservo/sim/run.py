@@ -26,6 +26,12 @@ __all__ = ["make_perception", "simulate"]
 PERCEPTIONS = ("synthetic", "images")
 
 
+_NO_DETECTIONS = (
+    "detection_jitter_px is for perception = 'images' (detected markers); the synthetic matches' noise is "
+    "the scenario's noise.sigma_px"
+)
+
+
 def make_perception(st: ServoSetup, perception: str, *, detection_jitter_px: float | None = None) -> Perception:
     """``"synthetic"`` (:class:`SyntheticPerception`) or ``"images"`` (:class:`~shapeservo.sim.rendered.RenderedView`).
 
@@ -35,6 +41,8 @@ def make_perception(st: ServoSetup, perception: str, *, detection_jitter_px: flo
     if perception not in PERCEPTIONS:
         raise InputError(f"perception = {perception!r} must be 'synthetic' or 'images'")
     if perception == "synthetic":
+        if detection_jitter_px is not None:
+            raise InputError(_NO_DETECTIONS)
         return SyntheticPerception(st.camera, sigma_px=st.scenario.sigma_px)
     from shapeservo.sim.rendered import RenderedView
 
@@ -107,6 +115,8 @@ def simulate(
         raise InputError(f"iterations = {n_iter} is out of range: >= 1")
     if perception not in PERCEPTIONS:
         raise InputError(f"perception = {perception!r} must be 'synthetic' or 'images'")
+    if perception == "synthetic" and detection_jitter_px is not None:
+        raise InputError(_NO_DETECTIONS)
     if out_dir is not None:
         check_output(out_dir, overwrite=overwrite)
     drawn = None
