@@ -13,6 +13,7 @@ import pytest
 import shapeservo
 from shapeservo import Camera, evaluation
 from shapeservo import synthetic as syn
+from shapeservo.cli import main
 
 K_KINECT = np.array([[528.0144, 0.0, 320.0], [0.0, 528.0144, 240.0], [0.0, 0.0, 1.0]])
 CURVATURES = (0.0, 4.0, -5.0, 6.0, -3.0)  # frame 0 is the flat template
@@ -221,3 +222,28 @@ def test_the_program_skips_the_teardown_but_not_the_exit_handlers(tmp_path) -> N
     assert done.stdout == "bufferedatexit handler ran\n"
     assert "shapeservo: error: --seeds '5-2'" in done.stderr
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        ("simulate a4-sheet --fps 5", "--fps 5.0 sets the frame rate of a video or recording; none is asked for"),
+        ("calibrate v.png --marker 0.01 --out c.yaml", "--marker: for --board charuco only"),
+        (
+            "calibrate-handeye views --poses p.json --camera c.yaml --board chessboard --dict DICT_5X5_50 --out h.json",
+            "--dict: for --board charuco only",
+        ),
+        (
+            "track video.mp4 --template s.npz --camera c.yaml --out o.npz --redetect-every 5",
+            "--redetect-every is for --matcher klt",
+        ),
+    ],
+)
+def test_an_option_that_would_change_nothing_is_refused(
+    command: str, message: str, tmp_path, monkeypatch, capsys
+) -> None:
+    """Nothing is silently ignored: an option meant for another mode names the mode it is for."""
+    monkeypatch.chdir(tmp_path)
+    assert main(command.split()) == 2
+    assert capsys.readouterr().err.strip().startswith(f"shapeservo: error: {message}")
+    assert list(tmp_path.iterdir()) == []  # refused before anything is read or written

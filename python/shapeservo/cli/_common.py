@@ -1,4 +1,4 @@
-"""What several commands share: the ``--out`` / ``--overwrite`` pair and strict parsing of list arguments."""
+"""What several commands share: the ``--out`` / ``--overwrite`` pair, the board options and strict parsing of lists."""
 
 from __future__ import annotations
 
@@ -31,6 +31,28 @@ def write_json_out(path: Path, data: Any, *, overwrite: bool) -> None:
     with atomic_file(path, overwrite=overwrite) as tmp:
         write_json(tmp, data)
     print(f"wrote {path}")
+
+
+#: The ChArUco dictionary of ``--dict`` unless it is given.
+CHARUCO_DICT = "DICT_4X4_50"
+
+
+def add_charuco_options(p: argparse.ArgumentParser, *, marker: float | None) -> None:
+    """``--marker`` (default ``marker``; None: needed with a ChArUco board) and ``--dict``, for ChArUco boards."""
+    default = "needed for --board charuco" if marker is None else f"default: {marker}"
+    p.add_argument("--marker", type=float, default=None, help=f"ChArUco marker side in metres ({default})")
+    p.add_argument("--dict", default=None, help=f"ChArUco dictionary (default: {CHARUCO_DICT})")
+
+
+def charuco_options(args: argparse.Namespace, *, marker: float | None) -> tuple[float, str]:
+    """The marker side (0 where none is given and none is ``marker``) and the dictionary of a ChArUco board;
+    refused for a chessboard, which has neither."""
+    if args.board == "chessboard":
+        given = [o for o, v in (("--marker", args.marker), ("--dict", args.dict)) if v is not None]
+        if given:
+            raise InputError(f"{' and '.join(given)}: for --board charuco only (a chessboard has no markers)")
+    side = args.marker if args.marker is not None else marker
+    return (0.0 if side is None else float(side)), (args.dict or CHARUCO_DICT)
 
 
 def int_list(name: str, text: str) -> list[int]:

@@ -8,7 +8,10 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from shapeservo.viz import Recorder
 
-__all__ = ["add_recording_arguments", "recorder_from_args"]
+__all__ = ["FPS", "add_recording_arguments", "recorded", "recorder_from_args", "recording_fps"]
+
+#: Frames per second of a simulation's video and recording: iterations per simulated second.
+FPS = 10.0
 
 
 def add_recording_arguments(p: argparse.ArgumentParser, *, video: bool, overwrite: bool = True) -> None:
@@ -23,9 +26,33 @@ def add_recording_arguments(p: argparse.ArgumentParser, *, video: bool, overwrit
     )
     if video:
         g.add_argument("--video", metavar="FILE.mp4", help="write an MP4: camera view | 3D view, errors, legend")
-        g.add_argument("--fps", type=float, default=10.0, help="video frame rate = iterations per simulated second")
+        g.add_argument(
+            "--fps",
+            type=float,
+            default=None,
+            help=f"frame rate of the video and the recording: iterations per simulated second (default: {FPS})",
+        )
     if overwrite:
         g.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def recorded(args: argparse.Namespace, *extra: str) -> bool:
+    """Whether any recording option (or one of the ``extra`` options, e.g. ``overlay``) is given."""
+    names = ("record", "view", "connect", "video", *extra)
+    return any(getattr(args, name, None) for name in names)
+
+
+def recording_fps(args: argparse.Namespace, default: float = FPS) -> float:
+    """--fps (> 0), refused without a video or recording to set it for; else ``default``."""
+    from shapeservo.errors import InputError
+
+    if args.fps is None:
+        return default
+    if not recorded(args, "overlay"):
+        raise InputError(f"--fps {args.fps} sets the frame rate of a video or recording; none is asked for")
+    if not args.fps > 0:
+        raise InputError(f"--fps = {args.fps} is out of range: > 0")
+    return float(args.fps)
 
 
 def recorder_from_args(args: argparse.Namespace, *, fps: float, video: str | None = None) -> Recorder:

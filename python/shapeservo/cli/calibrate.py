@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from shapeservo._io import check_output
-from shapeservo.cli._common import add_output
+from shapeservo.cli._common import add_charuco_options, add_output, charuco_options
 
 NAME = "calibrate"
 HELP = "camera calibration from chessboard or ChArUco views"
@@ -19,10 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cols", type=int, default=10, help="squares across (not inner corners: a 10 x 7 board has 9 x 6)")
     p.add_argument("--rows", type=int, default=7, help="squares down (see --cols)")
     p.add_argument("--square", type=float, default=0.025, help="square side in metres")
-    p.add_argument(
-        "--marker", type=float, default=None, help="ChArUco marker side in metres (needed for --board charuco)"
-    )
-    p.add_argument("--dict", default="DICT_4X4_50", help="ChArUco dictionary")
+    add_charuco_options(p, marker=None)
     p.add_argument(
         "--free-k3", action="store_true", help="fit the r^6 distortion term k3 too (default: k3 = 0; see calibrate())"
     )
@@ -32,8 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from shapeservo.calibration import Board, calibrate, save_camera
 
+    marker, dictionary = charuco_options(args, marker=None)
     check_output(args.out, overwrite=args.overwrite, kind="file")
-    board = Board(args.board, args.cols, args.rows, args.square, args.marker or 0.0, args.dict)
+    board = Board(args.board, args.cols, args.rows, args.square, marker, dictionary)
     result = calibrate(args.images, board, names=args.images, free_k3=args.free_k3)
     for name in result.rejected:
         print(f"shapeservo: warning: board not found in {name}; view refused", file=sys.stderr)

@@ -11,10 +11,14 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from shapeservo.cli._common import add_charuco_options, charuco_options
+
 if TYPE_CHECKING:
     import numpy as np
 
 NAME = "calibrate-handeye"
+#: ChArUco marker side (m) of the default board (7 x 5 squares of 40 mm).
+HANDEYE_MARKER = 0.03
 HELP = "hand-eye calibration from ChArUco/chessboard views and robot poses (writes world_from_camera or ee_from_camera)"
 EXAMPLE = "shapeservo calibrate-handeye views/ --poses poses.json --robot panda --camera camera.yaml --out handeye.json"
 
@@ -34,8 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cols", type=int, default=7, help="squares across (not inner corners)")
     p.add_argument("--rows", type=int, default=5, help="squares down")
     p.add_argument("--square", type=float, default=0.04, help="square side in metres")
-    p.add_argument("--marker", type=float, default=0.03, help="ChArUco marker side in metres")
-    p.add_argument("--dict", default="DICT_4X4_50", help="ChArUco dictionary")
+    add_charuco_options(p, marker=HANDEYE_MARKER)
     p.add_argument("--method", choices=["shah", "li"], default="shah", help="OpenCV's robot-world/hand-eye method")
     p.add_argument("--out", required=True, help="hand-eye file to write (.json)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -75,11 +78,12 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.errors import InputError
     from shapeservo.perception import open_source
 
+    marker, dictionary = charuco_options(args, marker=HANDEYE_MARKER)
     check_output(args.out, overwrite=args.overwrite, kind="file")
     if not Path(args.images).is_dir():
         raise InputError(f"images = {args.images!r} must be a folder of board images")
     camera = load_camera(args.camera)
-    board = Board(args.board, args.cols, args.rows, args.square, args.marker, args.dict)
+    board = Board(args.board, args.cols, args.rows, args.square, marker, dictionary)
     images = [(name, img) for name, img in open_source(args.images) if img is not None]
     gray = [(n, img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)) for n, img in images]
     poses = _poses(args.poses, args.robot, len(gray))

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from shapeservo.cli._recording import add_recording_arguments, recorder_from_args
+from shapeservo.cli._recording import add_recording_arguments, recorder_from_args, recording_fps
 
 if TYPE_CHECKING:
     from shapeservo.scenario import Scenario
@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     sets = f"-{combo.name}" if combo.assignments else ""
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}{mode}{sets}-seed{seed}"
     check_output(out, overwrite=args.overwrite)
-    recorder = recorder_from_args(args, fps=args.fps)  # --record / --video checked before the run too
+    recorder = recorder_from_args(args, fps=recording_fps(args))  # --record / --video checked before the run too
     try:
         result = simulate(
             scenario,

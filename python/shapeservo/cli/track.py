@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from shapeservo._io import atomic_file, check_output
-from shapeservo.cli._recording import add_recording_arguments, recorder_from_args
+from shapeservo.cli._recording import add_recording_arguments, recorder_from_args, recording_fps
 from shapeservo.errors import InputError, RunError
 
 if TYPE_CHECKING:
@@ -18,6 +18,8 @@ if TYPE_CHECKING:
     from shapeservo.template import Template
 
 NAME = "track"
+#: KLT: frames between two marker detections, unless --redetect-every says otherwise.
+REDETECT = 10
 HELP = "track a marker sheet in a video, an image folder or a camera"
 EXAMPLE = "shapeservo track video.mp4 --template sheet.npz --camera camera.yaml --out shapes.npz --overlay out.mp4"
 
@@ -33,7 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="aruco",
         help="aruco: detect markers in every frame; klt: follow them by optical flow",
     )
-    p.add_argument("--redetect-every", type=int, default=10, help="KLT: detect markers every N frames")
+    p.add_argument(
+        "--redetect-every", type=int, default=None, help=f"KLT: detect markers every N frames (default: {REDETECT})"
+    )
     p.add_argument("--out", required=True, help="the tracked shapes, an .npz file (written when the run ends)")
     p.add_argument(
         "--overlay", metavar="FILE.mp4", help="write a video: the frame with the tracked mesh | a 3D view, legend"
@@ -51,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.printable import load_marker_template
 
     logging.basicConfig(level=logging.WARNING, format="shapeservo: warning: %(message)s")
+    if args.redetect_every is not None and args.matcher != "klt":
+        raise InputError("--redetect-every is for --matcher klt (aruco detects the markers in every frame)")
     if Path(args.out).suffix != ".npz":
         raise InputError(f"--out {args.out} must be an .npz file")
     outputs = [args.out] + ([args.overlay] if args.overlay else [])
@@ -63,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     aruco = ArucoMatcher(spec)
     matcher: ArucoMatcher | KltMatcher = aruco
     if args.matcher == "klt":
-        matcher = KltMatcher(aruco, redetect_every=args.redetect_every)
+        matcher = KltMatcher(aruco, redetect_every=REDETECT if args.redetect_every is None else args.redetect_every)
     outputs += [args.record] if args.record else []
     with ExitStack() as stack:
         tmp = stack.enter_context(atomic_file(args.out, overwrite=args.overwrite))
@@ -97,9 +103,7 @@ def _fps(args: argparse.Namespace) -> float:
     import cv2
 
     if args.fps is not None:
-        if not args.fps > 0:
-            raise InputError(f"--fps = {args.fps} is out of range: > 0")
-        return float(args.fps)
+        return recording_fps(args)
     source = str(args.source)
     if not source.isdigit() and Path(source).is_file():
         cap = cv2.VideoCapture(source)
