@@ -237,6 +237,11 @@ def test_the_program_skips_the_teardown_but_not_the_exit_handlers(tmp_path) -> N
             "track video.mp4 --template s.npz --camera c.yaml --out o.npz --redetect-every 5",
             "--redetect-every is for --matcher klt",
         ),
+        ("view run.rrd --port 9000", "--port: for --web only"),
+        (
+            "sweep a4-sheet --seeds 0-1 --out study --ray 127.0.0.1:6379 --workers 4",
+            "workers = 4 with the Ray cluster at 127.0.0.1:6379: a cluster has its own CPUs",
+        ),
     ],
 )
 def test_an_option_that_would_change_nothing_is_refused(

@@ -10,19 +10,29 @@ import sys
 NAME = "view"
 HELP = 'open a Rerun recording (.rrd) in the viewer, or in a browser with --web (needs "shapeservo[viz]")'
 EXAMPLE = "shapeservo view run.rrd --web"
+WEB_PORT, GRPC_PORT = 9090, 9876  # --web's ports unless --port / --grpc-port say otherwise
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("recording", help="a .rrd written by simulate/track --record")
     p.add_argument("--web", action="store_true", help="serve the web viewer on 127.0.0.1 and print its URL")
-    p.add_argument("--port", type=int, default=9090, help="--web: the web viewer's HTTP port (default 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="--web: the port the recording is served on")
+    p.add_argument("--port", type=int, default=None, help=f"--web: the web viewer's HTTP port (default {WEB_PORT})")
+    p.add_argument(
+        "--grpc-port", type=int, default=None, help=f"--web: the port the recording is served on (default {GRPC_PORT})"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from shapeservo.viz.server import check_port, check_recording, serve_web, stop, web_url
 
+    given = [o for o, v in (("--port", args.port), ("--grpc-port", args.grpc_port)) if v is not None]
+    if given and not args.web:
+        from shapeservo.errors import InputError
+
+        raise InputError(f"{' and '.join(given)}: for --web only (the native viewer opens no port)")
     path = check_recording(args.recording)
+    args.port = WEB_PORT if args.port is None else args.port
+    args.grpc_port = GRPC_PORT if args.grpc_port is None else args.grpc_port
     if not args.web:
         return subprocess.call([sys.executable, "-m", "rerun", str(path)])
     check_port(args.port, "--port")

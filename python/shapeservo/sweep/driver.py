@@ -213,14 +213,20 @@ def sweep(
     Resumable: runs whose folder ``out/runs/<combination>/seed-N`` exists are not run again; a
     finished sweep whose files are as its summary left them is answered from summary.json.
     ``ray``: ``False`` a local process pool of ``workers`` (default: the cores; 1: the runs in
-    this process); ``True`` Ray (a running cluster, else a local one); a string, the address of
-    a Ray cluster. ``timeout_s`` bounds each run (recorded as failed with reason ``timeout``).
+    this process); ``True`` Ray (a running cluster, else a local one of ``workers`` CPUs); a string,
+    the address of a Ray cluster (``workers`` refused: the cluster has its own). ``timeout_s``
+    bounds each run (recorded as failed with reason ``timeout``).
     ``run_fn`` (default :func:`~shapeservo.sweep.run.simulate_run`) computes one run.
     """
     if timeout_s is not None and not timeout_s > 0:
         raise InputError(f"timeout = {timeout_s} s must be > 0")
     if workers is not None and workers < 1:
         raise InputError(f"workers = {workers} must be >= 1")
+    if workers is not None and isinstance(ray, str):
+        raise InputError(
+            f"workers = {workers} with the Ray cluster at {ray}: a cluster has its own CPUs (workers sets the "
+            "local pool's processes, or those of a new local Ray cluster)"
+        )
     grid, out_dir = _grid(scenario, seeds, sets), Path(out)
     up_to_date = finished_summary(out_dir, grid.source.fingerprint, grid.folders())
     if up_to_date is not None:
