@@ -182,6 +182,10 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
     [
         (["make-template", "--rows", "3", "--cols", "3", "--width", ".1", "--height", ".1", "--dpi", "0"], "dpi = 0"),
         (["make-template", "--rows", "100000", "--cols", "100000", "--width", ".1", "--height", ".1"], "at most 1000"),
+        (
+            ["make-template", "--rows", "4", "--cols", "5", "--width", ".2", "--height", ".14", "--marker-size", ".05"],
+            "marker_size = 0.05 m: markers that large overlap (particles 0.04667 m apart along x or y",
+        ),
         (["demo", "--frames", "0"], "frames = 0 is out of range"),
         (["demo", "--sigma", "-1"], "sigma_px = -1.0 is out of range"),
         (["demo", "--sigma", "nan"], "sigma_px = nan is out of range"),
@@ -189,7 +193,17 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
         (["eval-tracking", "--counts", "1,x"], "--counts: 'x' is not an integer"),
         (["eval-tracking", "--counts", "0"], "a count of matches = 0 is out of range"),
     ],
-    ids=["dpi 0", "rows 100000", "frames 0", "sigma -1", "sigma nan", "demo out txt", "counts 1,x", "counts 0"],
+    ids=[
+        "dpi 0",
+        "rows 100000",
+        "overlapping markers",
+        "frames 0",
+        "sigma -1",
+        "sigma nan",
+        "demo out txt",
+        "counts 1,x",
+        "counts 0",
+    ],
 )
 def test_cli_refuses_bad_arguments_in_one_line(
     tmp_path: Path, argv: list[str], match: str, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch

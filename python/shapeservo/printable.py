@@ -109,6 +109,15 @@ def default_marker_size(template: Template, fraction: float = 0.65) -> float:
     return float(fraction * d.min())
 
 
+def _marker_gap(template: Template) -> float:
+    """The side (m) from which two of the template's axis-aligned square markers overlap: the smallest
+    Chebyshev distance max(|dx|, |dy|) between two particles in the sheet's plane."""
+    xy = _plane_xy(template)
+    d = np.abs(xy[:, None, :] - xy[None, :, :]).max(-1)
+    d[np.diag_indices(len(xy))] = np.inf
+    return float(d.min())
+
+
 def _plane_xy(template: Template) -> np.ndarray:
     rest = template.rest
     if np.ptp(rest[:, 2]) > 1e-9:
@@ -277,6 +286,12 @@ def make_template(
     template = Template.grid(r, c, width, height, bending=bending)
     dictionary = smallest_dictionary(template.n) if dictionary is None else dictionary
     size = default_marker_size(template) if marker_size is None else real("marker_size", marker_size, 0.0, lo_open=True)
+    gap = _marker_gap(template)
+    if size >= gap:
+        raise InputError(
+            f"marker_size = {size} m: markers that large overlap (particles {gap:.4g} m apart along x or y; "
+            f"the default is {default_marker_size(template):.4g} m)"
+        )
     spec = MarkerSpec(dictionary, size, np.arange(template.n, dtype=np.int64))
     check_spec(template, spec)
     img, layout = render_sheet(template, spec, ppm)
