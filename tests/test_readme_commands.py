@@ -30,6 +30,8 @@ from shapeservo import synthetic as syn
 from shapeservo.calibration import Board, load_camera, render_board_view
 from shapeservo.camera import Camera
 from shapeservo.cli import build_parser
+from shapeservo.cli._common import charuco_options
+from shapeservo.cli.calibrate_handeye import HANDEYE_MARKER
 from shapeservo.printable import load_marker_template
 from shapeservo.render import Renderer
 
@@ -110,7 +112,7 @@ def sheet_video(command: str, cwd: Path) -> None:
 def handeye_inputs(command: str, cwd: Path) -> None:
     """handeye-views/ and poses.json: a fixed camera (K_TRUE) sees the board held by the gripper in 12 poses."""
     a = _args(command)
-    board = Board(a.board, a.cols, a.rows, a.square, a.marker, a.dict)
+    board = Board(a.board, a.cols, a.rows, a.square, *charuco_options(a, marker=HANDEYE_MARKER))  # as the command
     rng = np.random.default_rng(101)
     camera_from_base = np.linalg.inv(HANDEYE_TRUTH)
     ee_from_board = _pose([0.0, 0.2, 0.5], [0.02, 0.01, 0.06])
