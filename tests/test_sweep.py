@@ -33,6 +33,7 @@ from shapeservo.sweep import (
     sweep,
     wilson_interval,
 )
+from shapeservo.sweep.pool import InProcess
 from shapeservo.sweep.run import RunOutput, simulate_run
 from shapeservo.sweep.spec import Combination, combinations
 
@@ -119,6 +120,22 @@ def test_refused_value_names_the_combination(tmp_path) -> None:
     out = tmp_path / "study"
     with pytest.raises(InputError, match=r"combination control\.lam=1\.5 noise\.sigma_px=0: control\.lam = 1\.5"):
         sweep("a4-sheet", seeds="0-1", sets=["control.lam=0.3,1.5", "noise.sigma_px=0"], out=out, progress=False)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "named"),
+    [
+        ({"workers": 2}, "workers"),
+        ({"ray": True}, "ray"),
+        ({"timeout_s": 5.0}, "timeout_s"),
+        ({"run_fn": simulate_run}, "run_fn"),
+    ],
+)
+def test_a_backend_is_refused_with_what_it_would_override(tmp_path, extra: dict[str, Any], named: str) -> None:
+    out = tmp_path / "study"
+    with pytest.raises(InputError, match=rf"backend= is given with {named}: a backend brings its own"):
+        sweep("a4-sheet", seeds="0-1", out=out, backend=InProcess(), progress=False, **extra)
     assert not out.exists()
 
 

@@ -216,7 +216,9 @@ def sweep(
     this process); ``True`` Ray (a running cluster, else a local one of ``workers`` CPUs); a string,
     the address of a Ray cluster (``workers`` refused: the cluster has its own). ``timeout_s``
     bounds each run (recorded as failed with reason ``timeout``).
-    ``run_fn`` (default :func:`~shapeservo.sweep.run.simulate_run`) computes one run.
+    ``run_fn`` (default :func:`~shapeservo.sweep.run.simulate_run`) computes one run. ``backend``
+    (a :class:`~shapeservo.sweep.pool.Backend`) runs them instead of the one the other arguments
+    choose, and is refused together with ``workers``, ``ray``, ``timeout_s`` or ``run_fn``.
     """
     if timeout_s is not None and not timeout_s > 0:
         raise InputError(f"timeout = {timeout_s} s must be > 0")
@@ -227,6 +229,13 @@ def sweep(
             f"workers = {workers} with the Ray cluster at {ray}: a cluster has its own CPUs (workers sets the "
             "local pool's processes, or those of a new local Ray cluster)"
         )
+    if backend is not None:
+        given = [n for n, v in (("workers", workers), ("timeout_s", timeout_s), ("run_fn", run_fn)) if v is not None]
+        if given or ray is not False:
+            raise InputError(
+                f"backend= is given with {', '.join(given + ['ray'] * (ray is not False))}: a backend brings its "
+                "own workers, time limit and run function; give one or the other"
+            )
     grid, out_dir = _grid(scenario, seeds, sets), Path(out)
     up_to_date = finished_summary(out_dir, grid.source.fingerprint, grid.folders())
     if up_to_date is not None:
