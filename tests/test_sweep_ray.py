@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import untimed
+from shapeservo.errors import InputError
 from shapeservo.sweep import sweep
 
 ray = pytest.importorskip("ray")  # the test extras include shapeservo[ray]; CI installs them
@@ -85,3 +86,11 @@ def test_a_varied_sweep_draws_the_same_conditions_on_ray_as_in_one_process(clust
             return [{k: v for k, v in r.items() if k not in timed} for r in csv.DictReader(fh)]
 
     assert rows(tmp_path / "here") == rows(tmp_path / "ray") and len(rows(tmp_path / "ray")) == 4
+
+
+def test_workers_are_refused_for_a_cluster_that_has_its_own_cpus(cluster, tmp_path) -> None:
+    """--workers sizes a new local Ray instance only; with a running one it would be ignored, so it is refused."""
+    with pytest.raises(InputError, match=r"workers = 2 with the Ray instance this process already runs: a cluster"):
+        sweep("a4-sheet", seeds="0-1", out=tmp_path / "s", ray=True, workers=2, progress=False)
+    assert cluster.is_initialized()  # left running
+    assert not any((tmp_path / "s").glob("runs/*/*"))

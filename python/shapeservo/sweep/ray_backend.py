@@ -52,17 +52,22 @@ def connect(ray: Any, address: str | None, *, num_cpus: int | None, timeout_s: f
     """Connects the driver; returns whether this call did (so it also disconnects).
 
     ``None``: an existing cluster (``auto``: ``RAY_ADDRESS``, then one running on this machine),
-    else a new local one with ``num_cpus``. An explicit address is first probed over TCP
-    (5 s), then joined in a helper thread bounded by ``timeout_s``, because ``ray.init`` retries
-    an unresponsive address for minutes.
+    else a new local one with ``num_cpus`` (refused with an existing one, which has its own). An
+    explicit address is first probed over TCP (5 s), then joined in a helper thread bounded by
+    ``timeout_s``, because ``ray.init`` retries an unresponsive address for minutes.
     """
     if ray.is_initialized():
+        _no_cpus_for(num_cpus, "the Ray instance this process already runs")
         return False
     if address is None:
         try:
             ray.init(address="auto", include_dashboard=False)
         except ConnectionError:
             ray.init(num_cpus=num_cpus, include_dashboard=False)
+            return True
+        if num_cpus is not None:
+            ray.shutdown()
+            _no_cpus_for(num_cpus, "the running Ray cluster that --ray found (RAY_ADDRESS, or one on this machine)")
         return True
     if address != "auto":
         _probe(address, min(_PROBE_TIMEOUT_S, timeout_s))
@@ -82,6 +87,14 @@ def connect(ray: Any, address: str | None, *, num_cpus: int | None, timeout_s: f
     if error:
         raise RunError(f"cannot connect to the Ray cluster at {address}: {error[0]}") from error[0]
     return True
+
+
+def _no_cpus_for(num_cpus: int | None, cluster: str) -> None:
+    """Refuses a CPU count for a cluster that has its own (it would be ignored)."""
+    if num_cpus is not None:
+        raise InputError(
+            f"workers = {num_cpus} with {cluster}: a cluster has its own CPUs (workers sizes a new local one)"
+        )
 
 
 class RayBackend:
