@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,13 +45,18 @@ def add_charuco_options(p: argparse.ArgumentParser, *, marker: float | None) -> 
     p.add_argument("--dict", default=None, help=f"ChArUco dictionary (default: {CHARUCO_DICT})")
 
 
+def refuse_given(args: argparse.Namespace, options: Sequence[str], why: str) -> None:
+    """Refuses any of ``options`` (``--name``, default None) that was given, saying ``why`` it has no effect here."""
+    given = [o for o in options if getattr(args, o.lstrip("-").replace("-", "_")) is not None]
+    if given:
+        raise InputError(f"{' and '.join(given)}: {why}")
+
+
 def charuco_options(args: argparse.Namespace, *, marker: float | None) -> tuple[float, str]:
     """The marker side (0 where none is given and none is ``marker``) and the dictionary of a ChArUco board;
     refused for a chessboard, which has neither."""
     if args.board == "chessboard":
-        given = [o for o, v in (("--marker", args.marker), ("--dict", args.dict)) if v is not None]
-        if given:
-            raise InputError(f"{' and '.join(given)}: for --board charuco only (a chessboard has no markers)")
+        refuse_given(args, ("--marker", "--dict"), "for --board charuco only (a chessboard has no markers)")
     side = args.marker if args.marker is not None else marker
     return (0.0 if side is None else float(side)), (args.dict or CHARUCO_DICT)
 

@@ -7,6 +7,8 @@ import signal
 import subprocess
 import sys
 
+from shapeservo.cli._common import refuse_given
+
 NAME = "view"
 HELP = 'open a Rerun recording (.rrd) in the viewer, or in a browser with --web (needs "shapeservo[viz]")'
 EXAMPLE = "shapeservo view run.rrd --web"
@@ -25,26 +27,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from shapeservo.viz.server import check_port, check_recording, serve_web, stop, web_url
 
-    given = [o for o, v in (("--port", args.port), ("--grpc-port", args.grpc_port)) if v is not None]
-    if given and not args.web:
-        from shapeservo.errors import InputError
-
-        raise InputError(f"{' and '.join(given)}: for --web only (the native viewer opens no port)")
-    path = check_recording(args.recording)
-    args.port = WEB_PORT if args.port is None else args.port
-    args.grpc_port = GRPC_PORT if args.grpc_port is None else args.grpc_port
     if not args.web:
-        return subprocess.call([sys.executable, "-m", "rerun", str(path)])
-    check_port(args.port, "--port")
-    check_port(args.grpc_port, "--grpc-port")
-    if args.port == args.grpc_port:
+        refuse_given(args, ("--port", "--grpc-port"), "for --web only (the native viewer opens no port)")
+        return subprocess.call([sys.executable, "-m", "rerun", str(check_recording(args.recording))])
+    path = check_recording(args.recording)
+    port = WEB_PORT if args.port is None else args.port
+    grpc_port = GRPC_PORT if args.grpc_port is None else args.grpc_port
+    check_port(port, "--port")
+    check_port(grpc_port, "--grpc-port")
+    if port == grpc_port:
         from shapeservo.errors import InputError
 
-        raise InputError(f"--port and --grpc-port are both {args.port}; give two different ports")
-    proc = serve_web(path, port=args.port, grpc_port=args.grpc_port)
+        raise InputError(f"--port and --grpc-port are both {port}; give two different ports")
+    proc = serve_web(path, port=port, grpc_port=grpc_port)
     # SIGTERM (kill, a test's terminate()) ends the server too, as Ctrl-C does
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    print(f"serving {path} at {web_url(args.port, args.grpc_port)}  (Ctrl-C stops)", flush=True)
+    print(f"serving {path} at {web_url(port, grpc_port)}  (Ctrl-C stops)", flush=True)
     try:
         return proc.wait()
     finally:
