@@ -8,13 +8,17 @@ disjoint particles, so a whole group is one vectorised update of eq. (2):
 
     Δx_i = -s α (|x_i - x_j| - l) (x_i - x_j) / |x_i - x_j|,   Δx_j = -Δx_i,   α = 0.5.
 
-The floating-point operations follow the Rust kernel's order; the kernel
-computes 1/|d| by a reciprocal-square-root estimate and Newton steps and uses
-fused multiply-adds, so the two agree to rounding (about 1e-16 m per
-projection; the test asserts <= 1e-9 m after whole frames).
+The floating-point operations follow the Rust kernel's order. The portable and
+AVX2 kernels compute 1/|d| to a few ulp (an estimate and Newton steps, fused
+multiply-adds): they agree with this reference to rounding (1.3e-14 m after 100
+frames of 50 iterations, ``PBD_CORE_KERNEL=avx2``). The AVX-512 kernel takes one
+Newton step after ``vrsqrt14pd``, which holds each constraint up to 5.6e-9 of its
+length short (``pbd_core::packed``): the shapes part by up to 8e-9 m here,
+bounded over frames (4.3e-9 after 25 frames, 8.1e-9 after 200). TOLERANCE_M
+(1e-7 m) covers both with a margin of 12 and is 100 times below the tracker's ε.
 
 Run as a script to check the agreement with the Rust tracker on the 10 x 8
-tracking sequence (asserts max |x_rust - x_numpy| <= 1e-9 m)::
+tracking sequence (asserts max |x_rust - x_numpy| <= TOLERANCE_M)::
 
     python benches/numpy_reference.py [--iters 50] [--frames 100]
 """
@@ -28,6 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 
 ALPHA = 0.5
+#: Largest coordinate difference (m) between this reference and the Rust tracker that the
+#: checks accept (the module docs say why).
+TOLERANCE_M = 1e-7
 
 
 @dataclass(frozen=True)
@@ -221,7 +228,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--iters", type=int, default=50, help="iterations per frame (eps = 0)")
     parser.add_argument("--frames", type=int, default=100)
-    parser.add_argument("--tol", type=float, default=1e-9, help="tolerance, metres")
+    parser.add_argument("--tol", type=float, default=TOLERANCE_M, help="tolerance, metres")
     args = parser.parse_args()
     worst = compare_with_rust(iters=args.iters, frames=args.frames)
     print(

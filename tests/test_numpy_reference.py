@@ -22,12 +22,12 @@ def test_groups_are_vertex_disjoint_and_cover_all_constraints() -> None:
 
 def test_sequence_agrees_with_rust_after_50_iterations() -> None:
     worst = ref.compare_with_rust(iters=50, frames=100)
-    assert worst <= 1e-9
+    assert worst <= ref.TOLERANCE_M
 
 
 @pytest.mark.parametrize("solver_iters", [1, 3])
 def test_agrees_for_other_solver_iters(solver_iters: int) -> None:
-    assert ref.compare_with_rust(iters=20, frames=10, solver_iters=solver_iters) <= 1e-9
+    assert ref.compare_with_rust(iters=20, frames=10, solver_iters=solver_iters) <= ref.TOLERANCE_M
 
 
 def test_converged_frame_agrees_in_iterations_and_shape() -> None:
@@ -41,8 +41,9 @@ def test_converged_frame_agrees_in_iterations_and_shape() -> None:
     o = numpy_tracker.track(f.ids, f.rays, f.known_ids, f.known_points)
     assert r.iterations == o.iterations
     assert r.converged == o.converged
-    assert r.residual == pytest.approx(o.residual, rel=1e-9, abs=1e-15)
-    np.testing.assert_allclose(r.shape, numpy_tracker.shape, rtol=0, atol=1e-9)
+    # RMS(v) ~ 1e-5 m: the kernels' 1/|d| (numpy_reference's docs) moves it by ~3e-12 m
+    assert r.residual == pytest.approx(o.residual, rel=1e-5, abs=1e-15)
+    np.testing.assert_allclose(r.shape, numpy_tracker.shape, rtol=0, atol=ref.TOLERANCE_M)
 
 
 def test_projection_pass_reduces_violation() -> None:

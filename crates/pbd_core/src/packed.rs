@@ -13,20 +13,33 @@
 //! * portable and AVX2+FMA: the estimate is the bit trick
 //!   r₀ = bits⁻¹(0x5FE6EB50C7B537A9 - bits(σ)/2) (relative error < 3.5 %),
 //!   then 4 steps: 3.5e-2 → 1.8e-3 → 5e-6 → 4e-11 → 2e-21, below rounding;
-//! * AVX-512 (F + VL + DQ): `vrsqrt14pd` (relative error < 2⁻¹⁴), then one
-//!   third-order correction r = r₀ (1 + e (1/2 + 3/8 e + 5/16 e²)),
-//!   e = 1 - σ r₀² (remainder 35/128 e⁴ < 2⁻⁵⁷), folded into f as
-//!   f = (g - g l r₀) - (g l r₀ e) q(e): five dependent FMA-unit operations
-//!   after the estimate instead of the seven of two Newton steps and the
-//!   final FMA, which shortens the chain that sets the pass time of a small
-//!   template (each colour group waits for the previous one).
+//! * AVX-512 (F + VL + DQ): `vrsqrt14pd` (relative error |δ| < 2⁻¹⁴), then
+//!   one Newton step r₁ = r₀ (3/2 - σ/2 · r₀²), folded into f as
+//!   f = g - (g l r₀)(3/2 - (σ/2) r₀²) (g = s α): a multiply, an FMA and the
+//!   final FMA after the estimate, the shortest chain to f, which sets the
+//!   pass time (each colour group waits for the previous one's stores).
 //!
-//! Either way r is 1/|d| to within a few ulp, so f matches the sqrt/divide
-//! form to within rounding: |Δf| ≲ 4 ε s α for the same inputs. The AVX2
+//! **Why one step is exact enough on AVX-512.** The step leaves
+//! r₁ = r (1 - 3/2 δ² - 1/2 δ³): always at or below 1/|d|, by less than
+//! 3/2 · 2⁻²⁸ ≈ 5.6e-9 relative. f = s α (1 - l r₁) is then the exact
+//! correction of eq. (2) for a rest length l' = l r₁ |d| ∈ [l (1 - 5.6e-9), l]
+//! (l' depends on |d| only through the estimate, which is the same for a
+//! given |d|², so it is a fixed, deterministic perturbation of l): every
+//! constraint is held at most 5.6 nm per metre short of its rest length, 0.17 nm
+//! on the 10 x 8 A4 sheet's 3 cm edges, 1.7 nm across the sheet: 10⁴ below
+//! the tracker's default ε (1e-5 m RMS velocity), 10⁵ below what 1 px means at
+//! 0.5 m. A third-order correction (the previous kernel: r to within a few ulp)
+//! cost two more FMAs and 5 cycles on that chain, 10-12 % of the projection
+//! time (benches/README.md). The two other paths keep full precision.
+//!
+//! Portable and AVX2 give r = 1/|d| to within a few ulp, so f matches the
+//! sqrt/divide form to within rounding: |Δf| ≲ 4 ε s α for the same inputs;
+//! on AVX-512 |Δf| ≤ s α (l/|d|) 5.6e-9 + rounding, so a projection moves a
+//! particle by at most s α l · 5.6e-9 more or less than the sqrt/divide form
+//! (tested). The AVX2
 //! path performs exactly the portable path's operations in the same order
 //! (|d|² as (d_x² + d_y²) + (d_z² + 0), the same FMAs), so the two agree bit
-//! for bit; AVX-512, which forms |d|² as fma(d_y, d_y, d_x²) + d_z², differs
-//! from them by at most a few ulp per projection (tested). Results are deterministic for a given path and thread count:
+//! for bit. Results are deterministic for a given path and thread count:
 //! every constraint goes through the same operations whether it falls in a
 //! full vector step or in a group's tail (tested for every split). Constraints shorter than √(1e-300) m have no
 //! direction and are skipped (as before: |d| = 0 was skipped). The path is
@@ -349,13 +362,6 @@ mod avx512 {
 
     use super::{at, Packed, MIN_SQUARED_LENGTH};
 
-    /// Coefficients of r = r₀ (1 + e (1/2 + 3/8 e + 5/16 e²)), e = 1 - σ r₀²:
-    /// the Taylor series of (1 - e)^(-1/2) to third order, whose remainder
-    /// (35/128 e⁴ < 2⁻⁵⁷ for |e| < 2⁻¹⁴) is below rounding.
-    const C1: f64 = 0.5;
-    const C2: f64 = 0.375;
-    const C3: f64 = 0.3125;
-
     /// [`super::Kernel::project`] with eight constraints per step, then the
     /// last `len % 8` four, two and one at a time ([`quad`], [`pair`],
     /// [`single`]), each with the same operations in the same order
@@ -409,19 +415,19 @@ mod avx512 {
         }
     }
 
-    /// f = s α (1 - l r) of eq. (2) for eight constraints from σ = |d|² and
-    /// s α l; 0 where σ ≤ [`MIN_SQUARED_LENGTH`] (no direction). Written as
-    /// (g - g l r₀) - (g l r₀ e) q(e), so that only five dependent operations
-    /// follow the estimate.
+    /// f = s α (1 - l r₁) of eq. (2) for eight constraints from σ = |d|² and
+    /// s α l, r₁ the estimate of 1/|d| after one Newton step (the module docs
+    /// say why one is enough); 0 where σ ≤ [`MIN_SQUARED_LENGTH`] (no direction).
+    /// Written as g - (g l r₀)(3/2 - (σ/2) r₀²), so that three dependent
+    /// operations follow the estimate.
     #[inline]
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
     fn factor(sq: __m512d, gl: __m512d, g: __m512d) -> __m512d {
         let r0 = _mm512_rsqrt14_pd(sq);
-        let e = _mm512_fnmadd_pd(sq, _mm512_mul_pd(r0, r0), _mm512_set1_pd(1.0));
-        let q = _mm512_fmadd_pd(_mm512_fmadd_pd(e, _mm512_set1_pd(C3), _mm512_set1_pd(C2)), e, _mm512_set1_pd(C1));
+        let t = _mm512_fnmadd_pd(_mm512_mul_pd(_mm512_set1_pd(0.5), sq), _mm512_mul_pd(r0, r0), _mm512_set1_pd(1.5));
         let a = _mm512_mul_pd(gl, r0);
         let valid = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(sq, _mm512_set1_pd(MIN_SQUARED_LENGTH));
-        _mm512_maskz_fnmadd_pd(valid, _mm512_mul_pd(a, e), q, _mm512_sub_pd(g, a))
+        _mm512_maskz_fnmadd_pd(valid, a, t, g)
     }
 
     /// [`factor`] on one constraint: the same operations on one lane.
@@ -429,11 +435,10 @@ mod avx512 {
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
     fn factor_one(sq: f64, gl: f64, g: f64) -> f64 {
         let r0 = _mm_cvtsd_f64(_mm_rsqrt14_sd(_mm_setzero_pd(), _mm_set_sd(sq)));
-        let e = (-sq).mul_add(r0 * r0, 1.0);
-        let q = e.mul_add(C3, C2).mul_add(e, C1);
+        let t = (-(0.5 * sq)).mul_add(r0 * r0, 1.5);
         let a = gl * r0;
         if sq > MIN_SQUARED_LENGTH {
-            (-(a * e)).mul_add(q, g - a)
+            (-a).mul_add(t, g)
         } else {
             0.0
         }
@@ -684,16 +689,31 @@ mod tests {
         }
     }
 
-    /// Every kernel is the sqrt/divide projection to within rounding: 2 ulp
-    /// of a unit position (4.4e-16 m) here, where one projection moves a
-    /// particle by up to 0.35 |d| ≈ 4 mm.
+    /// Portable and AVX2 are the sqrt/divide projection to within rounding: 2
+    /// ulp of a unit position (4.4e-16 m) here, where one projection moves a
+    /// particle by up to 0.35 |d| ≈ 4 mm. AVX-512 (one Newton step) moves each
+    /// particle of a pair with rest length l to within s α l · 3/2 · 2⁻²⁸ of it,
+    /// plus the same rounding (the module docs).
     #[test]
     fn every_kernel_matches_the_sqrt_divide_form() {
         let reference = reference();
-        for kernel in [Kernel::Portable, Kernel::Avx2, Kernel::Avx512] {
+        for kernel in [Kernel::Portable, Kernel::Avx2] {
             if let Some(x) = run(kernel) {
                 let ulps = max_ulps(&x, &reference);
                 assert!(ulps <= 2.0, "{kernel:?}: {ulps} ulp from the sqrt/divide form");
+            }
+        }
+        if let Some(x) = run(Kernel::Avx512) {
+            let (_, pairs, rest) = case();
+            for (&[i, j], &l) in pairs.iter().zip(&rest) {
+                let bound = 0.35 * l * 1.5 * 2f64.powi(-28) + 2.0 * f64::EPSILON;
+                for p in [i, j].map(|k| k as usize) {
+                    let off = max_ulps(&x[p..=p], &reference[p..=p]) * f64::EPSILON;
+                    assert!(
+                        off <= bound,
+                        "Avx512: particle {p} is {off:e} m from the sqrt/divide form (bound {bound:e})"
+                    );
+                }
             }
         }
     }
