@@ -80,6 +80,16 @@ BAD = [
     (("noise", "init_frames"), 0, r"noise.init_frames = 0 is out of range: must be >= 1"),
     (("arms", 0, "patch"), [24, 25], r"arms\[0\].patch = \[24, 25\] is too small: a patch needs at least 3 particles"),
     (("arms", 0, "patch"), [24, 25, 64], r"arms\[0\].patch: particle id 64 is outside the template"),
+    (  # one row of the 8 x 8 grid: the grasp's rotation about it would be free
+        ("arms", 0, "patch"),
+        [24, 25, 26],
+        r"arms\[0\].patch = \[24, 25, 26\]: its particles lie on one line of the 8 x 8 grid .* needs 3 particles",
+    ),
+    (  # a diagonal of it
+        ("arms", 1, "patch"),
+        [0, 9, 18, 27],
+        r"arms\[1\].patch = \[0, 9, 18, 27\]: its particles lie on one line",
+    ),
     (("arms", 0, "robot"), "ur5", r"arms\[0\].robot = 'ur5' must be one of"),
     (("tracker", "max_iters"), 1.5, r"tracker.max_iters = 1.5 must be an integer"),
     (
@@ -102,6 +112,33 @@ BAD = [
 def test_bad_input_is_refused_naming_key_and_value(path: tuple[Any, ...], value: Any, message: str) -> None:
     with pytest.raises(ShapeServoError, match=message):
         parse_scenario(_set(_raw("a4-sheet"), path, value))
+
+
+def test_a_grid_that_puts_a_patch_on_one_line_is_refused_before_the_run(capsys: pytest.CaptureFixture[str]) -> None:
+    # a4-sheet's left patch [24, 25, 32, 33] is a 2 x 2 square of the 8 x 8 grid, but row 0 of a 2 x 40 one
+    data = _raw("a4-sheet")
+    for rows, cols, ok in [(8, 8, True), (16, 4, True), (2, 40, False)]:
+        data["template"].update(rows=rows, cols=cols)
+        if ok:
+            assert parse_scenario(data).template.n == rows * cols
+        else:
+            with pytest.raises(ShapeServoError, match=r"arms\[0\].patch = \[24, 25, 32, 33\]: .* the 2 x 40 grid"):
+                parse_scenario(data)
+    assert main(["simulate", "a4-sheet", "--set", "template.rows=2", "--set", "template.cols=40", "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "arms[0].patch = [24, 25, 32, 33]: its particles lie on one line" in err[0]
+
+
+def test_a_points_template_with_a_patch_on_one_line_is_refused() -> None:
+    data = _raw("shoe-sole")
+    points = data["template"]["points"]
+    patch = data["arms"][0]["patch"]
+    for k, i in enumerate(patch):  # the patch's particles moved onto the x axis
+        points[i] = [0.01 * k, 0.0, points[i][2]]
+    with pytest.raises(
+        ShapeServoError, match=r"arms\[0\].patch = .*: its particles lie on one line of the template's points"
+    ):
+        parse_scenario(data)
 
 
 def test_undecodable_or_deeply_nested_files_are_refused(tmp_path: Path) -> None:

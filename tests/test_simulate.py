@@ -211,3 +211,49 @@ def test_detection_jitter_without_detections_is_refused(tmp_path: Path, capsys: 
     assert not out.exists()
     with pytest.raises(InputError, match="detection_jitter_px is for perception = 'images'"):
         simulate("a4-sheet", iterations=1, detection_jitter_px=0.5)
+
+
+def test_a_slow_step_before_the_first_iteration_says_what_it_is_doing(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import re
+    import time
+
+    from shapeservo.sim import parts
+
+    monkeypatch.setattr(parts, "SLOW_STAGE_S", 0.05)
+    with parts.slow_stage(True, "sheet", "relaxing"):
+        time.sleep(0.5)
+    with parts.slow_stage(True, "sheet", "quick"):
+        pass  # over before the notice is due: nothing said
+    with parts.slow_stage(False, "sheet", "quiet"):
+        time.sleep(0.2)
+    with pytest.raises(KeyboardInterrupt), parts.slow_stage(True, "sheet", "stopped"):
+        time.sleep(0.3)
+        raise KeyboardInterrupt  # said as started, never as done
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "sheet: relaxing ..."
+    done = re.fullmatch(r"sheet: relaxing: done in (\d+\.\d) s", err[1])
+    assert done is not None and float(done.group(1)) >= 0.5
+    assert err[2:] == ["sheet: stopped ..."]
+
+
+def test_simulate_announces_its_slow_set_up_steps(monkeypatch: pytest.MonkeyPatch) -> None:
+    from contextlib import contextmanager
+
+    from shapeservo.sim import run as sim_run
+
+    seen: list[tuple[bool, str, str]] = []
+
+    @contextmanager
+    def record(on: bool, name: str, what: str):  # type: ignore[no-untyped-def]
+        seen.append((on, name, what))
+        yield
+
+    monkeypatch.setattr(sim_run, "slow_stage", record)
+    simulate("a4-sheet", iterations=1, progress=True)
+    assert seen == [
+        (True, "a4-sheet", "relaxing the true initial and desired shapes (the set-up)"),
+        (True, "a4-sheet", "preparing the synthetic perception"),
+        (True, "a4-sheet", "inferring the desired and the first shape from scratch"),
+    ]

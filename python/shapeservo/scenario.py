@@ -286,6 +286,7 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------- building
 
 
+_COLLINEAR_TOL = 1e-9  # relative second principal extent below which points are on one line (as in the core)
 _FIXED_TOL = 1e-3  # how far (4x4 entries: m, rotation) a fixed patch may differ between initial and desired
 
 
@@ -317,7 +318,35 @@ def _template(f: ScenarioFile) -> TemplateSpec:
     return TemplateSpec("points", points=pts, triangles=tri, true_bending=t.true_bending, model_bending=t.model_bending)
 
 
-def _patches(f: ScenarioFile, n: int) -> tuple[tuple[ArmSpec, ...], tuple[FixedPatchSpec, ...]]:
+def _rest_points(t: TemplateSpec, ids: tuple[int, ...]) -> FloatArray:
+    """The rest positions of particles ``ids`` (grid: particle r * cols + c at column c, row r)."""
+    if t.kind == "grid":
+        r, c = np.divmod(np.asarray(ids, dtype=np.int64), t.cols)
+        return np.stack([c * (t.width / (t.cols - 1)), r * (t.height / (t.rows - 1)), np.zeros(len(ids))], axis=1)
+    return np.asarray([t.points[i] for i in ids], dtype=np.float64)
+
+
+def _check_grasp(name: str, ids: tuple[int, ...], t: TemplateSpec) -> None:
+    """A gripper's patch must span a plane (the criterion of the core's rigid fit, ``pbd_core::procrustes``):
+    on one line, the rotation of the grasp about it would be free and the first control step would fail."""
+    pts = _rest_points(t, ids)
+    centred = pts - pts.mean(axis=0)
+    ev = np.sort(np.linalg.eigvalsh(centred.T @ centred))[::-1]
+    if len(ids) >= 3 and not (ev[0] > 0.0 and ev[1] > _COLLINEAR_TOL * ev[0]):
+        where = (
+            f"the {t.rows} x {t.cols} grid (particle r * cols + c is at row r, column c: patch ids follow the grid's "
+            "rows and cols)"
+            if t.kind == "grid"
+            else "the template's points"
+        )
+        raise InputError(
+            f"{name} = {list(ids)}: its particles lie on one line of {where}; a gripped patch needs 3 "
+            "particles not on one line"
+        )
+
+
+def _patches(f: ScenarioFile, t: TemplateSpec) -> tuple[tuple[ArmSpec, ...], tuple[FixedPatchSpec, ...]]:
+    n = t.n
     arms = tuple(
         ArmSpec(
             name=a.name,
@@ -339,6 +368,8 @@ def _patches(f: ScenarioFile, n: int) -> tuple[tuple[ArmSpec, ...], tuple[FixedP
     all_ids = [i for a in arms for i in a.patch] + [i for p in fixed for i in p.patch]
     if len(set(all_ids)) != len(all_ids):
         raise InputError("patches overlap: a particle belongs to two patches")
+    for i, a in enumerate(arms):
+        _check_grasp(f"arms[{i}].patch", a.patch, t)
     return arms, fixed
 
 
@@ -403,7 +434,7 @@ def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Pa
     """
     f = validate(data)
     tmpl = _template(f)
-    arms, fixed = _patches(f, tmpl.n)
+    arms, fixed = _patches(f, tmpl)
     goal = None
     if f.desired.shape is not None:
         from shapeservo.goal import goal_config

@@ -4,6 +4,11 @@
 
 from __future__ import annotations
 
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
@@ -20,7 +25,10 @@ from shapeservo.tracker import ShapeTracker
 if TYPE_CHECKING:
     from tqdm import tqdm
 
-__all__ = ["make_controller", "make_tracker", "progress_bar", "servo_result"]
+__all__ = ["SLOW_STAGE_S", "make_controller", "make_tracker", "progress_bar", "servo_result", "slow_stage"]
+
+#: Seconds after which a step before the first iteration (:func:`slow_stage`) says what it is doing.
+SLOW_STAGE_S = 2.0
 
 
 def make_tracker(st: ServoSetup) -> ShapeTracker:
@@ -69,6 +77,34 @@ def progress_bar(on: bool, total: int, name: str) -> tqdm[NoReturn] | None:
     from tqdm import tqdm
 
     return tqdm(total=total, desc=name, unit="it")
+
+
+@contextmanager
+def slow_stage(on: bool, name: str, what: str) -> Iterator[None]:
+    """Says on stderr ``NAME: WHAT ...`` if the block still runs after :data:`SLOW_STAGE_S` seconds,
+    and how long it took when it ends, so that the set-up of a large template (minutes of relaxing
+    the true shapes before the first iteration and its progress bar) does not look like a hang; says
+    nothing for a block that ends sooner, or when ``on`` is False."""
+    if not on:
+        yield
+        return
+    start = time.perf_counter()
+    said = threading.Event()
+
+    def say() -> None:
+        said.set()
+        print(f"{name}: {what} ...", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(SLOW_STAGE_S, say)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:  # an error or Ctrl-C says itself
+        timer.cancel()
+        timer.join()
+    if said.is_set():
+        print(f"{name}: {what}: done in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
 
 
 def servo_result(

@@ -13,7 +13,7 @@ from shapeservo.desired import infer_branch
 from shapeservo.errors import InputError, WorldError
 from shapeservo.scenario import Scenario, load_scenario
 from shapeservo.sim.loop import ServoStep, StepOutcome, max_dist_mm
-from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result
+from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result, slow_stage
 from shapeservo.sim.perception import Perception, SyntheticPerception
 from shapeservo.sim.records import IterationRecord, ServoResult
 from shapeservo.sim.setup import ServoSetup, build_setup
@@ -126,13 +126,16 @@ def simulate(
                 "setup= is given, but the scenario draws its conditions per seed ([vary]): pass the scenario alone"
             )
         st = setup
-    elif s.vary.active:
-        from shapeservo.sim.vary import varied_setup
-
-        st, drawn = varied_setup(s, seed)
     else:
-        st = build_setup(s)
-    view = make_perception(st, perception, detection_jitter_px=detection_jitter_px)
+        with slow_stage(progress, s.name, "relaxing the true initial and desired shapes (the set-up)"):
+            if s.vary.active:
+                from shapeservo.sim.vary import varied_setup
+
+                st, drawn = varied_setup(s, seed)
+            else:
+                st = build_setup(s)
+    with slow_stage(progress, s.name, f"preparing the {perception} perception"):
+        view = make_perception(st, perception, detection_jitter_px=detection_jitter_px)
     result = _run(st, seed, n_iter, view, progress, recorder)
     if drawn is not None:
         result.varied = drawn.summary()
@@ -157,7 +160,8 @@ def _run(
     rng = np.random.default_rng(seed)
     world = st.make_world()
     tracker = make_tracker(st)
-    start = infer_start(st, view, rng, tracker, world.shape)
+    with slow_stage(progress, s.name, "inferring the desired and the first shape from scratch"):
+        start = infer_start(st, view, rng, tracker, world.shape)
     qs = [q.copy() for q in st.q_initial]
     step = ServoStep(st, tracker=tracker, controller=make_controller(st), desired=start.desired)
     if recorder is not None:
