@@ -62,6 +62,30 @@ def test_bad_input_is_refused(a4) -> None:
         PredictiveController(a4.model_template, [])
 
 
+def test_step_limits_that_would_stall_the_planner_are_refused(a4) -> None:
+    from shapeservo.predictive import MAX_PATH_STEPS
+
+    p = PredictiveParams()
+    for kwargs, key in [
+        ({"max_step_rad": 1e-12}, "max_step_rad = 1e-12 rad"),
+        ({"max_step_m": 1e-9}, "max_step_m = 1e-09 m"),
+    ]:
+        with pytest.raises(InputError, match=rf"{key}: an excursion .* more than 10,000 \(it plans every step\)"):
+            PredictiveController(a4.model_template, a4.patches, params=PredictiveParams(**kwargs))
+    # the smallest steps allowed: an excursion out to the largest tilt and back takes MAX_PATH_STEPS of them
+    smallest = PredictiveParams(
+        max_step_rad=2 * p.max_tilt_rad / MAX_PATH_STEPS, max_step_m=2 * p.max_pull_m / MAX_PATH_STEPS
+    )
+    c = PredictiveController(a4.model_template, a4.patches, params=smallest)
+    poses = a4.camera_from_ee(a4.q_initial)
+    far = poses.copy()
+    far[:, 0, 3] += (
+        2 * MAX_PATH_STEPS * 10 * smallest.max_step_m
+    )  # a leg of 20 x the guard's steps: refused, not listed
+    with pytest.raises(InputError, match=r"a planned path takes more than 100,000 steps"):
+        c._path(poses, [far])
+
+
 def test_an_excursion_the_robots_cannot_follow_is_not_chosen(a4) -> None:
     poses = a4.camera_from_ee(a4.q_initial)
 

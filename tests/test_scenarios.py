@@ -99,6 +99,8 @@ BAD = [
     ),
     (("desired", "patches", "left"), {"positon": [0, 0, 0]}, r"unknown key desired.patches.left.positon"),
     (("control", "method"), "magic", r"control.method = 'magic' must be one of 'fsi' or 'predictive'"),
+    (("control", "max_step_rad"), 1e-12, r"control.max_step_rad = 1e-12 rad: an excursion .* 3e\+12 steps"),
+    (("control", "max_step_m"), 1e-9, r"control.max_step_m = 1e-09 m: an excursion .* more than 10,000"),
     (("seed",), -1, r"seed = -1 is out of range: must be >= 0"),
     (("seed",), 1.5, r"seed = 1.5 must be an integer"),
     (("world", "engine"), "bullet", r"world.engine = 'bullet' must be one of 'pbd' or 'mujoco'"),
@@ -139,6 +141,11 @@ def test_a_points_template_with_a_patch_on_one_line_is_refused() -> None:
         ShapeServoError, match=r"arms\[0\].patch = .*: its particles lie on one line of the template's points"
     ):
         parse_scenario(data)
+
+
+def test_tiny_steps_are_refused_only_where_the_predictive_controller_plans_with_them() -> None:
+    fsi = _set(_set(_raw("a4-sheet"), ("control", "method"), "fsi"), ("control", "max_step_rad"), 1e-12)
+    assert parse_scenario(fsi).control.max_step_rad == 1e-12  # Algorithm 2 takes one step per iteration
 
 
 def test_undecodable_or_deeply_nested_files_are_refused(tmp_path: Path) -> None:

@@ -46,7 +46,15 @@ from shapeservo.control import ControlStep, Patch, checked_patches
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
-__all__ = ["PredictiveController", "PredictiveParams"]
+__all__ = ["MAX_PATH_STEPS", "PredictiveController", "PredictiveParams", "check_step_limits"]
+
+#: Most saturated steps of an excursion out to the largest amplitude and back that the step limits may
+#: imply (:func:`check_step_limits`): the planner lists every step of a candidate and relaxes the model
+#: along it, so step limits far below the excursions' amplitudes would stall it (at ``max_step_rad`` =
+#: 1e-12 the first search listed poses for hours). The built-ins' largest takes 60 steps.
+MAX_PATH_STEPS = 10_000
+#: A planned path longer than this (legs from poses off the goal included) is refused while planning.
+_PATH_STEPS_GUARD = 10 * MAX_PATH_STEPS
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,28 @@ class PredictiveParams:
     hold_steps: int = 10
     goal_tol_m: float = 1e-5
     goal_tol_rad: float = 1e-4
+
+
+def check_step_limits(
+    max_step_m: float, max_step_rad: float, params: PredictiveParams | None = None, *, prefix: str = ""
+) -> None:
+    """Refuses step limits at which an excursion out to the controller's largest amplitude
+    (``max_tilt_rad``, ``max_pull_m`` of ``params``) and back takes more than :data:`MAX_PATH_STEPS`
+    steps (InputError naming ``prefix`` + the key)."""
+    p = params or PredictiveParams()
+    for key, step, amplitude, unit, what in (
+        ("max_step_rad", max_step_rad, p.max_tilt_rad, "rad", "tilt"),
+        ("max_step_m", max_step_m, p.max_pull_m, "m", "pull"),
+    ):
+        if not (np.isfinite(step) and step > 0.0):
+            raise InputError(f"{prefix}{key} = {step!r} must be a finite number > 0")
+        steps = 2.0 * amplitude / step
+        if steps > MAX_PATH_STEPS:
+            raise InputError(
+                f"{prefix}{key} = {step:g} {unit}: an excursion of the predictive controller out to its largest {what} "
+                f"({amplitude:g} {unit}) and back would take {steps:.3g} steps of it, more than {MAX_PATH_STEPS:,} "
+                f"(it plans every step): give at least {2.0 * amplitude / MAX_PATH_STEPS:g} {unit}"
+            )
 
 
 @dataclass
@@ -120,6 +150,7 @@ class PredictiveController:
         self.infeasible = 0  # excursions scored better than staying but refused by ``feasible``, over the run
         self.patches = checked_patches(template, patches)
         self.params = params or PredictiveParams()
+        check_step_limits(self.params.max_step_m, self.params.max_step_rad, self.params)
         self.fixed_ids = id_array("fixed_ids", fixed_ids, template.n)
         self.fixed_points = points(
             "fixed_points", fixed_points if len(self.fixed_ids) else np.empty((0, 3)), len(self.fixed_ids)
@@ -204,6 +235,14 @@ class PredictiveController:
         for t in targets:
             e = self._errors(cur, t)
             k = self._steps(e)
+            if len(out) + k > _PATH_STEPS_GUARD:
+                p = self.params
+                leg_m, leg_rad = np.linalg.norm(e[:, :3], axis=1).max(), np.linalg.norm(e[:, 3:], axis=1).max()
+                raise InputError(
+                    f"a planned path takes more than {_PATH_STEPS_GUARD:,} steps of at most max_step_m = "
+                    f"{p.max_step_m:g} m and max_step_rad = {p.max_step_rad:g} rad (a leg of {leg_m:.3g} m, "
+                    f"{leg_rad:.3g} rad): give larger steps"
+                )
             out += [
                 np.stack([c @ _core.from_pose_error(ei * j / k) for c, ei in zip(cur, e, strict=True)])
                 for j in range(1, k + 1)

@@ -443,6 +443,10 @@ def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Pa
         goal = goal_config(path, tmpl, [(a.name, a.patch) for a in arms] + [(p.name, p.patch) for p in fixed])
     configs = _configs(f, [a.name for a in arms] + [p.name for p in fixed], fixed, goal)
     world = _world(f)
+    if f.control.method == "predictive":  # it plans every step of its excursions
+        from shapeservo.predictive import check_step_limits
+
+        check_step_limits(f.control.max_step_m, f.control.max_step_rad, prefix="control.")
     return Scenario(
         name=f.name,
         description=f.description,
