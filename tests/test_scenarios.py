@@ -78,6 +78,7 @@ BAD = [
     (("noise", "sigma_px"), -1.0, r"noise.sigma_px = -1.0 is out of range"),
     (("noise", "matches"), [5, 1], r"noise.matches = \[5, 1\]"),
     (("noise", "init_frames"), 0, r"noise.init_frames = 0 is out of range: must be >= 1"),
+    (("noise", "init_frames"), 10**8, r"noise.init_frames = 100000000 is out of range: must be <= 10000"),
     (("arms", 0, "patch"), [24, 25], r"arms\[0\].patch = \[24, 25\] is too small: a patch needs at least 3 particles"),
     (("arms", 0, "patch"), [24, 25, 64], r"arms\[0\].patch: particle id 64 is outside the template"),
     (  # one row of the 8 x 8 grid: the grasp's rotation about it would be free

@@ -185,7 +185,7 @@ class NoiseTable(_Table):
 
     sigma_px: NonNegative
     matches: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
-    init_frames: Annotated[int, Field(ge=1)] = 1
+    init_frames: Annotated[int, Field(ge=1, le=10_000)] = 1  # frames are kept until averaged: bounded
 
     @field_validator("matches")
     @classmethod
