@@ -69,6 +69,34 @@ def test_seed_ranges() -> None:
             parse_seeds(bad)
 
 
+def test_sweeps_beyond_a_million_runs_are_refused_before_anything_is_listed(tmp_path: Path) -> None:
+    from shapeservo.sweep.spec import MAX_RUNS, SetSpec, combinations
+
+    assert MAX_RUNS == 1_000_000
+    seeds = parse_seeds("0-999999")  # the most seeds a sweep takes, parsed in linear time
+    assert len(seeds) == MAX_RUNS and seeds[-1] == 999_999
+    with pytest.raises(InputError, match=r"1,000,000,001 seeds, more than a sweep's 1,000,000 runs"):
+        parse_seeds("0-1000000000")  # 8 GB of a list before: refused before listing
+    with pytest.raises(InputError, match=r"--seeds '5,5': seed 5 is given twice"):
+        parse_seeds("5,5")
+    with pytest.raises(InputError, match=r"seed 9223372036854775808 is beyond the largest seed"):
+        parse_seeds("9223372036854775808")
+    wide = [SetSpec("control.lam", tuple(range(1001))), SetSpec("control.eps_c", tuple(range(1001)))]
+    with pytest.raises(InputError, match=r"1,002,001 combinations, more than a sweep's 1,000,000 runs"):
+        combinations(wide)
+    out = tmp_path / "s"
+    with pytest.raises(InputError, match=r"2 combinations x 500,001 seeds = 1,000,002 runs, more than a sweep's"):
+        sweep("a4-sheet", seeds="0-500000", sets=["noise.sigma_px=0,3"], out=out, workers=1, progress=False)
+    for bad, words in [
+        ([-1], r"seeds: -1 is not a seed"),
+        ([3, 4, 3], r"seeds: 3 is given twice"),
+        ([], "seeds is empty"),
+    ]:
+        with pytest.raises(InputError, match=words):
+            sweep("a4-sheet", seeds=bad, out=out, workers=1, progress=False)
+    assert not out.exists()
+
+
 def test_set_values_follow_toml() -> None:
     s = parse_set("control.lam=0.2,0.3")
     assert s.key == "control.lam" and s.values == (0.2, 0.3) and all(isinstance(v, float) for v in s.values)

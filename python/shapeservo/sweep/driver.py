@@ -8,6 +8,7 @@ workers or draw (pydantic, Pinocchio, the pool, matplotlib) are imported here on
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
@@ -20,6 +21,8 @@ from shapeservo._io import atomic_file, json_clean, write_json
 from shapeservo.errors import InputError
 from shapeservo.sweep.resume import OUTPUTS, finished_summary, write_manifest
 from shapeservo.sweep.spec import (
+    MAX_RUNS,
+    SEED_MAX,
     Combination,
     ScenarioSource,
     SetSpec,
@@ -54,6 +57,12 @@ class _Grid:
     def __init__(self, source: ScenarioSource, seeds: tuple[int, ...], sets: list[SetSpec]) -> None:
         self.source, self.seeds, self.sets = source, seeds, sets
         self.combinations = combinations(sets)
+        runs = len(seeds) * len(self.combinations)
+        if runs > MAX_RUNS:
+            raise InputError(
+                f"{len(self.combinations):,} combinations x {len(seeds):,} seeds = {runs:,} runs, more than a "
+                f"sweep's {MAX_RUNS:,}"
+            )
 
     def layout(self) -> Layout:
         """What sweep.png shows before any run is done (the rows of the summary, in its order)."""
@@ -70,14 +79,23 @@ class _Grid:
         load_scenario(self.source.source)  # the scenario itself must be valid before any override is looked at
         check_keys(self.source, self.sets)
         loaded: list[tuple[Combination, Any]] = [(c, self.source.load(c)) for c in self.combinations]
-        return [RunSpec(c, seed, scen, self.source.fingerprint) for seed in self.seeds for c, scen in loaded]
+        fingerprint = self.source.fingerprint  # a hash of the whole document: once, not per run
+        return [RunSpec(c, seed, scen, fingerprint) for seed in self.seeds for c, scen in loaded]
 
 
 def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str | SetSpec]) -> _Grid:
     source = read_scenario(scenario)
     seed_list = parse_seeds(seeds) if isinstance(seeds, str) else tuple(int(s) for s in seeds)
-    if not seed_list or any(s < 0 for s in seed_list) or len(set(seed_list)) != len(seed_list):
-        raise InputError(f"seeds = {list(seed_list)} must be distinct non-negative integers, at least one")
+    if not seed_list:
+        raise InputError("seeds is empty: give at least one seed")
+    bad = next((s for s in seed_list if not 0 <= s <= SEED_MAX), None)
+    if bad is not None:
+        raise InputError(f"seeds: {bad} is not a seed (an integer from 0 to {SEED_MAX})")
+    seen: set[int] = set()
+    for s in seed_list:
+        if s in seen:
+            raise InputError(f"seeds: {s} is given twice")
+        seen.add(s)
     return _Grid(source, seed_list, [parse_set(s) if isinstance(s, str) else s for s in sets])
 
 
@@ -136,10 +154,32 @@ def _sigterm_stops() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _finished(out: Path, spec: RunSpec) -> dict[str, Any] | None:
-    """The run's result.json data if it is done, else ``None``; refuses a run made from another scenario."""
+def _recorded(out: Path) -> set[str]:
+    """The run folders (``runs/<combination>/seed-N``) under ``out`` that hold a result.json: one scan of
+    the folders there, so that a fresh sweep of a million runs does not look for a million files."""
+    found: set[str] = set()
+    runs = out / "runs"
+    if not runs.is_dir():
+        return found
+    with os.scandir(runs) as combos:
+        for combo in combos:
+            if combo.is_dir():
+                with os.scandir(combo.path) as seeds:
+                    found.update(
+                        f"runs/{combo.name}/{seed.name}"
+                        for seed in seeds
+                        if seed.is_dir() and os.path.isfile(os.path.join(seed.path, "result.json"))
+                    )
+    return found
+
+
+def _finished(out: Path, spec: RunSpec, recorded: set[str]) -> dict[str, Any] | None:
+    """The run's result.json data if it is done (its folder in ``recorded``, :func:`_recorded`), else
+    ``None``; refuses a run made from another scenario."""
     from shapeservo.sweep.run import read_record
 
+    if spec.folder not in recorded:
+        return None
     data = read_record(out, spec.folder)
     if data is not None and data.get("sweep", {}).get("scenario_fingerprint") != spec.fingerprint:
         raise InputError(f"{out / spec.folder} was made from another scenario; give a new --out")
@@ -267,7 +307,8 @@ def _full(
     source, specs = grid.source, grid.validated()
     runner = make_runner()
     _open_out(out, source)
-    finished = [_finished(out, s) for s in specs]
+    recorded = _recorded(out)
+    finished = [_finished(out, s, recorded) for s in specs]
     todo = [s for s, d in zip(specs, finished, strict=True) if d is None]
     failed = sum(d is not None and d["sweep"]["reason"] is not None for d in finished)
     if progress:
@@ -276,7 +317,8 @@ def _full(
         with _sigterm_stops():
             _execute(out, todo, runner, total=len(specs), failed=failed, progress=progress)
     except KeyboardInterrupt:
-        done = sum(_finished(out, s) is not None for s in specs)
+        recorded = _recorded(out)
+        done = sum(_finished(out, s, recorded) is not None for s in specs)
         print(f"interrupted: {done} of {len(specs)} runs done; run the same command to resume", file=sys.stderr)
         raise
     return write_summary(out, source, specs, drawer=drawer)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 import re
 import sys
 import types
@@ -39,6 +40,7 @@ if TYPE_CHECKING:
     from shapeservo.scenario import Scenario
 
 __all__ = [
+    "MAX_RUNS",
     "Combination",
     "ScenarioSource",
     "SetSpec",
@@ -50,14 +52,20 @@ __all__ = [
     "run_folder",
 ]
 
+#: Most runs in one sweep (combinations x seeds): a million 60 ms a4-sheet runs are 8 CPU-hours;
+#: every run is listed (its folder, its spec) before the first starts.
+MAX_RUNS = 1_000_000
+#: The largest seed (that of a scenario file).
+SEED_MAX = 2**63 - 1
 _RESERVED = {"seed": "cannot be swept (use --seeds)", "name": "cannot be swept (a sweep keeps the scenario's name)"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]")
 _SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"  # the built-ins (a plain folder of the package)
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """``"0-99"``, ``"7"``, ``"0-9,20-29"`` -> the seeds in order; refuses empty, reversed, repeated or bad parts."""
-    seeds: list[int] = []
+    """``"0-99"``, ``"7"``, ``"0-9,20-29"`` -> the seeds in order; refuses empty, reversed, repeated or bad
+    parts, and more than :data:`MAX_RUNS` seeds (before listing them)."""
+    ranges: list[range] = []
     parts = [p.strip() for p in str(text).split(",")]
     if not text or not text.strip() or any(not p for p in parts):
         raise InputError(f"--seeds {text!r}: give seeds as N, A-B (inclusive) or a comma list of them, e.g. 0-99")
@@ -69,10 +77,18 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         hi = lo if m.group(2) is None else int(m.group(2))
         if hi < lo:
             raise InputError(f"--seeds {text!r}: the range {part!r} is reversed (A-B needs A <= B)")
-        seeds.extend(range(lo, hi + 1))
-    dup = sorted({s for s in seeds if seeds.count(s) > 1})
-    if dup:
-        raise InputError(f"--seeds {text!r}: seed {dup[0]} is given twice")
+        if hi > SEED_MAX:
+            raise InputError(f"--seeds {text!r}: seed {hi} is beyond the largest seed, {SEED_MAX}")
+        ranges.append(range(lo, hi + 1))
+    count = sum(len(r) for r in ranges)
+    if count > MAX_RUNS:
+        raise InputError(f"--seeds {text!r}: {count:,} seeds, more than a sweep's {MAX_RUNS:,} runs")
+    seeds = [s for r in ranges for s in r]
+    seen: set[int] = set()
+    for s in seeds:
+        if s in seen:
+            raise InputError(f"--seeds {text!r}: seed {s} is given twice")
+        seen.add(s)
     return tuple(seeds)
 
 
@@ -160,11 +176,15 @@ def run_folder(combination: Combination, seed: int) -> str:
 
 
 def combinations(sets: Sequence[SetSpec]) -> list[Combination]:
-    """The cartesian product of the ``--set`` values, first key slowest; ``[Combination()]`` without sets."""
+    """The cartesian product of the ``--set`` values, first key slowest; ``[Combination()]`` without sets.
+    More than :data:`MAX_RUNS` combinations are refused before they are listed."""
     keys = [s.key for s in sets]
     dup = sorted({k for k in keys if keys.count(k) > 1})
     if dup:
         raise InputError(f"--set {dup[0]} is given twice; give all its values in one --set {dup[0]}=V1,V2")
+    count = math.prod(len(s.values) for s in sets)
+    if count > MAX_RUNS:
+        raise InputError(f"the --set values make {count:,} combinations, more than a sweep's {MAX_RUNS:,} runs")
     return [
         Combination(tuple(zip(keys, values, strict=True))) for values in itertools.product(*(s.values for s in sets))
     ]
