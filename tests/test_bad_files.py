@@ -186,6 +186,10 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
             ["make-template", "--rows", "4", "--cols", "5", "--width", ".2", "--height", ".14", "--marker-size", ".05"],
             "marker_size = 0.05 m: markers that large overlap (particles 0.04667 m apart along x or y",
         ),
+        (
+            ["make-template", "--rows", "10", "--cols", "10", "--width", "1e-6", "--height", "1e-6"],
+            "marker_size = 7.22e-08 m is 0.00085 px at 300 dpi, fewer than the marker's 6 cells",
+        ),
         (["demo", "--frames", "0"], "frames = 0 is out of range"),
         (["demo", "--sigma", "-1"], "sigma_px = -1.0 is out of range"),
         (["demo", "--sigma", "nan"], "sigma_px = nan is out of range"),
@@ -197,6 +201,7 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
         "dpi 0",
         "rows 100000",
         "overlapping markers",
+        "sub-pixel markers",
         "frames 0",
         "sigma -1",
         "sigma nan",

@@ -294,6 +294,12 @@ def make_template(
         )
     spec = MarkerSpec(dictionary, size, np.arange(template.n, dtype=np.int64))
     check_spec(template, spec)
+    cells = marker_bits(dictionary, 0).shape[0]  # the bits and their black border
+    if size * ppm < cells:
+        raise InputError(
+            f"marker_size = {size:.3g} m is {size * ppm:.2g} px at {dpi:g} dpi, fewer than the marker's {cells} "
+            "cells: its bits cannot be drawn; give a larger sheet or marker, or more dpi"
+        )
     img, layout = render_sheet(template, spec, ppm)
     with atomic_file(paths["png"], overwrite=overwrite) as tmp:
         _write_png(tmp, img, ppm * INCH)
