@@ -189,6 +189,23 @@ def test_a_camera_that_does_not_open_gets_one_line(tmp_path) -> None:
     assert not (tmp_path / "o.npz").exists()
 
 
+def test_a_file_that_is_not_a_video_gets_one_line(tmp_path) -> None:
+    """Without FFmpeg's own complaint ("moov atom not found") beside it (``OPENCV_FFMPEG_LOGLEVEL``)."""
+    sheet = tmp_path / "sheet"
+    make = ("make-template", "--rows", "4", "--cols", "5", "--width", "0.2", "--height", "0.14", "--out", str(sheet))
+    assert run_cli(*make).returncode == 0
+    camera = tmp_path / "camera.yaml"
+    camera.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: [[600, 0, 320], [0, 600, 240], [0, 0, 1]]\n")
+    video = tmp_path / "clip.mp4"
+    video.write_text("not a video\n")
+    args = ("--template", f"{sheet}.npz", "--camera", str(camera), "--out", str(tmp_path / "o.npz"))
+    out = run_cli("track", str(video), *args)
+    assert out.returncode == 2 and out.stdout == "", out.stdout
+    assert out.stderr.strip().splitlines() == [
+        f"shapeservo: error: cannot open video {video} (not a video file, or no codec)"
+    ]
+
+
 def test_an_incomplete_cell_file_lists_every_missing_key(tmp_path) -> None:
     cell = tmp_path / "cell.toml"
     cell.write_text("loop_rate_hz = 10.0\n")

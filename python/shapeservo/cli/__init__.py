@@ -135,9 +135,12 @@ def console() -> None:
     scans the entry points of every installed distribution (20 ms before a scenario can be
     validated), and the scenario models are this package's own. OpenCV logs errors only unless
     ``OPENCV_LOG_LEVEL`` says otherwise: its warnings (a camera index that does not open, an image
-    it cannot decode) would print lines of their own beside the one that names the problem."""
+    it cannot decode) would print lines of their own beside the one that names the problem; for the
+    same reason its FFmpeg backend logs only fatal errors unless ``OPENCV_FFMPEG_LOGLEVEL`` says
+    otherwise (a file that is not a video printed FFmpeg's "moov atom not found" twice)."""
     os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL
     exit_now(main())
 
 
