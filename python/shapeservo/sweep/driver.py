@@ -259,6 +259,8 @@ def sweep(
     ``run_fn`` (default :func:`~shapeservo.sweep.run.simulate_run`) computes one run. ``backend``
     (a :class:`~shapeservo.sweep.pool.Backend`) runs them instead of the one the other arguments
     choose, and is refused together with ``workers``, ``ray``, ``timeout_s`` or ``run_fn``.
+    More than :data:`~shapeservo.sweep.spec.MAX_RUNS` runs (combinations x seeds) are refused before
+    any is listed.
     """
     if timeout_s is not None and not timeout_s > 0:
         raise InputError(f"timeout = {timeout_s} s must be > 0")
