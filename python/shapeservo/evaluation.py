@@ -375,4 +375,12 @@ def _check_sequence(frames: int, seed: int, max_curvature: float, *, min_frames:
     """The arguments every synthetic evaluation shares: frames, seed and the final curvature (1/m)."""
     integer("frames", frames, min_frames, MAX_FRAMES)
     integer("seed", seed, 0)
-    real("curvature", max_curvature)
+    k = real("curvature", max_curvature)
+    from shapeservo.synthetic import A4_WIDTH_M
+
+    one_turn = 2.0 * np.pi / A4_WIDTH_M  # beyond it the rolled sheet passes through itself
+    if abs(k) > one_turn:
+        raise InputError(
+            f"curvature = {k:g} 1/m rolls the {A4_WIDTH_M} m benchmark sheet {abs(k) / one_turn:.3g} times around "
+            f"its cylinder, through itself: at most {one_turn:.1f} 1/m in magnitude (one turn)"
+        )

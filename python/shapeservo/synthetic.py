@@ -11,10 +11,13 @@ from shapeservo._validate import FloatArray, IntArray, choice, float_array, inte
 from shapeservo.camera import Camera
 from shapeservo.template import Template
 
+#: The A4 sheet's sides, m (x: the side the benchmark's cylinder bends).
+A4_WIDTH_M, A4_HEIGHT_M = 0.297, 0.210
+
 
 def a4_sheet(*, rows: int = 8, cols: int = 10, bending: float = 1.0) -> Template:
     """The paper's A4 sheet (0.297 x 0.210 m) as a rows x cols grid (default 10 x 8 = 80 particles)."""
-    return Template.grid(rows, cols, 0.297, 0.210, bending=bending)
+    return Template.grid(rows, cols, A4_WIDTH_M, A4_HEIGHT_M, bending=bending)
 
 
 def default_camera() -> Camera:
