@@ -286,7 +286,6 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------- building
 
 
-_COLLINEAR_TOL = 1e-9  # relative second principal extent below which points are on one line (as in the core)
 _FIXED_TOL = 1e-3  # how far (4x4 entries: m, rotation) a fixed patch may differ between initial and desired
 
 
@@ -327,12 +326,14 @@ def _rest_points(t: TemplateSpec, ids: tuple[int, ...]) -> FloatArray:
 
 
 def _check_grasp(name: str, ids: tuple[int, ...], t: TemplateSpec) -> None:
-    """A gripper's patch must span a plane (the criterion of the core's rigid fit, ``pbd_core::procrustes``):
-    on one line, the rotation of the grasp about it would be free and the first control step would fail."""
-    pts = _rest_points(t, ids)
-    centred = pts - pts.mean(axis=0)
-    ev = np.sort(np.linalg.eigvalsh(centred.T @ centred))[::-1]
-    if len(ids) >= 3 and not (ev[0] > 0.0 and ev[1] > _COLLINEAR_TOL * ev[0]):
+    """A gripper's patch must span a plane: the core's rigid fit, which each control step makes of it,
+    refuses one on a line (the rotation of the grasp about it would be free)."""
+    from shapeservo import _core
+
+    pts = np.ascontiguousarray(_rest_points(t, ids))
+    try:
+        _core.rigid_fit(pts, pts)
+    except InputError:
         where = (
             f"the {t.rows} x {t.cols} grid (particle r * cols + c is at row r, column c: patch ids follow the grid's "
             "rows and cols)"
@@ -342,7 +343,7 @@ def _check_grasp(name: str, ids: tuple[int, ...], t: TemplateSpec) -> None:
         raise InputError(
             f"{name} = {list(ids)}: its particles lie on one line of {where}; a gripped patch needs 3 "
             "particles not on one line"
-        )
+        ) from None
 
 
 def _patches(f: ScenarioFile, t: TemplateSpec) -> tuple[tuple[ArmSpec, ...], tuple[FixedPatchSpec, ...]]:

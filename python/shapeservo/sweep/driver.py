@@ -28,6 +28,7 @@ from shapeservo.sweep.spec import (
     SetSpec,
     check_keys,
     combinations,
+    first_repeat,
     parse_seeds,
     parse_set,
     read_scenario,
@@ -91,11 +92,9 @@ def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str |
     bad = next((s for s in seed_list if not 0 <= s <= SEED_MAX), None)
     if bad is not None:
         raise InputError(f"seeds: {bad} is not a seed (an integer from 0 to {SEED_MAX})")
-    seen: set[int] = set()
-    for s in seed_list:
-        if s in seen:
-            raise InputError(f"seeds: {s} is given twice")
-        seen.add(s)
+    twice = first_repeat(seed_list)
+    if twice is not None:
+        raise InputError(f"seeds: {twice} is given twice")
     return _Grid(source, seed_list, [parse_set(s) if isinstance(s, str) else s for s in sets])
 
 

@@ -83,13 +83,21 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     count = sum(len(r) for r in ranges)
     if count > MAX_RUNS:
         raise InputError(f"--seeds {text!r}: {count:,} seeds, more than a sweep's {MAX_RUNS:,} runs")
-    seeds = [s for r in ranges for s in r]
+    seeds = tuple(s for r in ranges for s in r)
+    twice = first_repeat(seeds)
+    if twice is not None:
+        raise InputError(f"--seeds {text!r}: seed {twice} is given twice")
+    return seeds
+
+
+def first_repeat(seeds: Sequence[int]) -> int | None:
+    """The first seed that ``seeds`` holds twice, or None (one pass)."""
     seen: set[int] = set()
     for s in seeds:
         if s in seen:
-            raise InputError(f"--seeds {text!r}: seed {s} is given twice")
+            return s
         seen.add(s)
-    return tuple(seeds)
+    return None
 
 
 @dataclass(frozen=True)
