@@ -3,12 +3,14 @@ outputs are checked before the work and written atomically, and nothing is overw
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
 import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -237,6 +239,24 @@ def test_demo_refuses_to_overwrite_unless_asked(tmp_path: Path, capsys: pytest.C
     assert _cli(["demo", "--frames", "3", "--out", str(out), "--overwrite"], capsys)[0] == 0
     assert len(json.loads(out.read_text())["frames"]) == 3
     assert [p.name for p in tmp_path.iterdir()] == ["demo.json"]  # no temporary left behind
+
+
+def test_a_full_disk_gets_one_line_and_leaves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    write_text = Path.write_text
+
+    def full(self: Path, *args: Any, **kwargs: Any) -> int:
+        if tmp_path in self.parents:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    out = tmp_path / "demo.json"
+    code, err = _cli(["demo", "--frames", "3", "--out", str(out)], capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert f"cannot write {out}: No space left on device" in err, err
+    assert list(tmp_path.iterdir()) == []  # no partial file, no temporary
 
 
 def test_make_template_refuses_to_overwrite_before_rendering(

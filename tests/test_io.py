@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import errno
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 from shapeservo._io import atomic_dir, atomic_file, check_output, json_clean, write_json
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, OutputError
 
 
 def test_atomic_dir_complete_or_absent(tmp_path: Path) -> None:
@@ -21,6 +22,25 @@ def test_atomic_dir_complete_or_absent(tmp_path: Path) -> None:
     with atomic_dir(out) as d:
         (d / "a.txt").write_text("done")
     assert (out / "a.txt").read_text() == "done"
+
+
+@pytest.mark.parametrize("kind", ["dir", "file"])
+def test_a_full_disk_is_an_output_error_and_leaves_nothing(tmp_path: Path, kind: str) -> None:
+    out = tmp_path / ("run" if kind == "dir" else "run.json")
+    full = OSError(errno.ENOSPC, "No space left on device")
+    writer = atomic_dir(out) if kind == "dir" else atomic_file(out)
+    with pytest.raises(OutputError, match=r"cannot write .*run.*: No space left on device") as caught, writer as tmp:
+        (tmp / "a.txt" if kind == "dir" else tmp).write_text("partial")
+        raise full
+    assert caught.value.__cause__ is full
+    assert list(tmp_path.iterdir()) == []  # neither the output nor its temporary sibling
+
+
+def test_other_os_errors_inside_a_writer_pass_through(tmp_path: Path) -> None:
+    """Only a write that failed for want of room or of a writable device becomes an OutputError."""
+    with pytest.raises(FileNotFoundError), atomic_dir(tmp_path / "run"):
+        (tmp_path / "missing.txt").read_text()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_existing_output_refused_unless_overwrite(tmp_path: Path) -> None:

@@ -7,6 +7,7 @@ The sweeps here run the real a4-sheet loop, cut to a few dozen iterations, on a 
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 import signal
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest import untimed
-from shapeservo.errors import InputError, RunError
+from shapeservo.errors import InputError, OutputError, RunError
 from shapeservo.sweep import (
     ProcessPool,
     RunSpec,
@@ -188,6 +189,32 @@ def test_out_folder_of_something_else_is_refused(tmp_path) -> None:
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(InputError, match="not a sweep folder"):
         sweep("a4-sheet", seeds="0", out=tmp_path / "other", progress=False)
+
+
+def test_an_out_folder_that_cannot_be_made_is_refused(tmp_path) -> None:
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(InputError, match=r"cannot write .*file/s\b"):
+        sweep("a4-sheet", seeds="0", out=tmp_path / "file" / "s", progress=False)
+
+
+def test_a_full_disk_stops_the_sweep_with_an_output_error_and_keeps_the_finished_runs(tmp_path, monkeypatch) -> None:
+    import shapeservo.sweep.run as run_module
+
+    written = []
+
+    def write_json(path, data):
+        if written:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        written.append(path)
+        Path(path).write_text(json.dumps(data, default=str))
+
+    monkeypatch.setattr(run_module, "write_json", write_json)
+    out = tmp_path / "s"
+    with pytest.raises(OutputError, match=r"cannot write .*seed-1: No space left on device"):
+        sweep("a4-sheet", seeds="0-2", out=out, workers=1, progress=False)
+    runs = out / "runs" / "default"
+    assert sorted(p.name for p in runs.iterdir()) == ["seed-0"]  # the finished run kept, no partial folder
+    assert (runs / "seed-0" / "result.json").is_file()
 
 
 def test_failure_reasons_are_read_from_the_result_fields() -> None:

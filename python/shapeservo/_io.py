@@ -10,6 +10,7 @@ hidden ``.NAME.tmp-*`` sibling, never a folder that looks complete but is not.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -18,7 +19,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, OutputError
+
+#: errnos of a write that failed for want of room or of a writable device: the output cannot be
+#: made here, whatever the input (other ``OSError``s pass through unchanged)
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
 __all__ = ["atomic_dir", "atomic_file", "check_output", "json_clean", "write_json"]
 
@@ -66,8 +71,9 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
     try:
         yield tmp
         _replace(tmp, final)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        _raise_write_error(final, exc)
         raise
 
 
@@ -87,9 +93,17 @@ def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, final)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        _raise_write_error(final, exc)
         raise
+
+
+def _raise_write_error(final: Path, exc: BaseException) -> None:
+    """Raises :class:`OutputError` naming ``final`` when ``exc`` is a write that failed for want of room
+    or of a writable device (the partial output is already removed); returns otherwise."""
+    if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+        raise OutputError(f"cannot write {final}: {exc.strerror or exc}; nothing was written there") from exc
 
 
 def _replace(tmp: Path, final: Path) -> None:

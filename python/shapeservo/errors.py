@@ -5,7 +5,8 @@
 * :class:`RunError` (also a ``RuntimeError``): a run-time failure of valid input — the tracker
   diverged or lost the object, an arm cannot reach its target, a world blew up, a tracker is in use
   by another thread, a robot link that failed or sent a malformed message, a command refused by a
-  safety check, a camera that stopped delivering frames, or an internal error (a bug) in the Rust core.
+  safety check, a camera that stopped delivering frames, an output that could not be written (the disk
+  full, the file system read-only: :class:`OutputError`), or an internal error (a bug) in the Rust core.
 
 The Rust core's errors are mapped onto these classes by the binding
 (``pyo3::import_exception!``), so Python and Rust raise the same types. Catch
@@ -19,6 +20,7 @@ __all__ = [
     "IkError",
     "InputError",
     "InternalError",
+    "OutputError",
     "RobotLinkError",
     "RunError",
     "SafetyStopError",
@@ -77,6 +79,11 @@ class RobotLinkError(RunError):
 
 class SafetyStopError(RunError):
     """A command was refused by a safety check (joint or velocity limit, workspace box) and never sent."""
+
+
+class OutputError(RunError):
+    """An output could not be written: the disk or quota is full, the file system is read-only or failed.
+    The output is left absent (atomic outputs); ``__cause__`` holds the ``OSError``."""
 
 
 class CameraError(RunError):

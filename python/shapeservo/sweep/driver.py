@@ -113,7 +113,10 @@ def _open_out(out: Path, source: ScenarioSource) -> None:
     else:
         from shapeservo._core import __version__
 
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot write {out}: {exc.strerror or exc}") from exc
         with atomic_file(meta_path) as tmp:
             write_json(
                 tmp, {"scenario": source.source, "scenario_fingerprint": source.fingerprint, "shapeservo": __version__}
