@@ -136,6 +136,55 @@ def test_unwritable_outputs_are_refused_before_the_run(tmp_path: Path, capsys: p
     assert existing.read_bytes() == b"keep"
 
 
+def test_a_recording_that_does_not_read_back_is_an_output_error(recorded: tuple[Path, dict], tmp_path: Path) -> None:
+    """Rerun's file sink logs a failed write (a full disk) and raises nothing: the file is read back first."""
+    from shapeservo.errors import OutputError
+    from shapeservo.viz.rerun_recorder import RerunRecorder
+
+    good = (recorded[0] / "run.rrd").read_bytes()
+    tmp, final = tmp_path / ".x.rrd.tmp-1", tmp_path / "x.rrd"
+    tmp.write_bytes(good[: len(good) // 2])
+    with pytest.raises(OutputError, match=r"cannot write recording .*x\.rrd: the file written is truncated"):
+        RerunRecorder._check_written(tmp, final)
+    assert list(tmp_path.iterdir()) == []
+    tmp.write_bytes(good)
+    RerunRecorder._check_written(tmp, final)  # a whole recording passes
+    assert tmp.is_file()
+
+
+def test_a_video_whose_frames_were_lost_is_an_output_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """OpenCV's writer reports no failed write (a full disk): the video is read back before it is published."""
+    real = cv2.VideoWriter
+
+    class Lossy:  # loses every other frame, as a writer on a full disk does all of them
+        fourcc = staticmethod(cv2.VideoWriter_fourcc)
+
+        def __init__(self, *args: object) -> None:
+            self._writer, self._n = real(*args), 0
+
+        def isOpened(self) -> bool:  # noqa: N802 (OpenCV's name)
+            return bool(self._writer.isOpened())
+
+        def write(self, image: np.ndarray) -> None:
+            if self._n % 2 == 0:
+                self._writer.write(image)
+            self._n += 1
+
+        def release(self) -> None:
+            self._writer.release()
+
+    monkeypatch.setattr(cv2, "VideoWriter", Lossy)
+    video = tmp_path / "run.mp4"
+    argv = ["simulate", "a4-sheet", "--iterations", "4", "--out", str(tmp_path / "o"), "-q", "--video", str(video)]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1, err
+    assert f"cannot write video {video}: 2 of its 4 frames read back" in err, err
+    assert not video.exists() and not list(tmp_path.glob(".run.tmp-*"))
+
+
 def test_record_without_rerun_names_the_extra(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

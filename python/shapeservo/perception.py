@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 
 from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, float_array, id_array, integer, real
 from shapeservo.camera import Camera
-from shapeservo.errors import InputError, ShapeServoError, TrackingDivergedError
+from shapeservo.errors import InputError, TrackingDivergedError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
 from shapeservo.template import Template
 
@@ -588,30 +588,6 @@ def _known(ids: ArrayLike | None, pts: ArrayLike | None, n: int) -> tuple[IntArr
     return kid, kpt
 
 
-def draw_overlay(
-    frame: ArrayLike, camera: Camera, template: Template, shape: FloatArray | None, match: MatchResult | None
-) -> UInt8Array:
-    """BGR image: the reprojected mesh (blue) and the matched points (green)."""
-    img = cv2.cvtColor(as_gray(frame), cv2.COLOR_GRAY2BGR)
-    if shape is not None and np.all(shape[:, 2] > 0):
-        px = camera.project(shape)
-        for a, b in template.edges_a:
-            p, q = px[a], px[b]
-            if np.all(np.isfinite([p, q])) and np.all(np.abs([p, q]) < 1e5):
-                cv2.line(
-                    img,
-                    tuple(int(v) for v in np.rint(p)),
-                    tuple(int(v) for v in np.rint(q)),
-                    (255, 128, 0),
-                    1,
-                    cv2.LINE_AA,
-                )
-    if match is not None:
-        for p in match.pixels:
-            cv2.circle(img, (round(p[0]), round(p[1])), 3, (0, 255, 0), 1, cv2.LINE_AA)
-    return np.asarray(img, np.uint8)
-
-
 def track_frames(
     frames: Iterable[tuple[str, ArrayLike | None]],  # (name, frame or None)
     template: Template,
@@ -620,8 +596,6 @@ def track_frames(
     *,
     known_ids: ArrayLike | None = None,
     known_points: ArrayLike | None = None,
-    overlay: str | PathLike[str] | None = None,
-    fps: float = 30.0,
     progress: bool = False,
     total: int | None = None,
     tracker_kwargs: dict[str, Any] | None = None,
@@ -629,7 +603,9 @@ def track_frames(
 ) -> TrackRun:
     """Matches and tracks every frame: from scratch until a frame has >= 3 particles, warm-started after.
 
-    ``recorder`` (a started :class:`shapeservo.viz.Recorder`) is given one frame per source frame.
+    ``recorder`` (a started :class:`shapeservo.viz.Recorder`) is given one frame per source frame: a
+    :class:`shapeservo.viz.video.VideoRecorder` writes the frames with the tracked mesh as a video (checked
+    and renamed into place when closed), a Rerun recorder a recording.
 
     A frame that is unreadable, empty or has no usable match is logged,
     flagged and given the previous shape (NaN before the first tracked frame).
@@ -646,7 +622,6 @@ def track_frames(
     residual: list[float] = []
     iters: list[int] = []
     current: np.ndarray | None = None
-    writer = None
     it = frames
     if progress:
         from tqdm import tqdm
@@ -692,22 +667,6 @@ def track_frames(
             from shapeservo.viz.scene import track_frame
 
             recorder.record(track_frame(len(shapes) - 1, frame, current, match, res))
-        if overlay is not None and frame is not None and np.size(frame):
-            try:
-                img = draw_overlay(frame, camera, template, current, match)
-                if writer is None:
-                    writer = cv2.VideoWriter(
-                        str(overlay), cv2.VideoWriter.fourcc(*"mp4v"), fps, (img.shape[1], img.shape[0])
-                    )
-                    if not writer.isOpened():
-                        raise InputError(f"cannot write overlay video {overlay}")
-                writer.write(img)
-            except ShapeServoError:
-                raise
-            except cv2.error as exc:
-                log.warning("frame %s: overlay failed: %s", name, exc)
-    if writer is not None:
-        writer.release()
     if not shapes:
         raise InputError("the source gave no frame")
     return TrackRun(

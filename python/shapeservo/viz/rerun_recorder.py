@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from shapeservo._io import check_output
-from shapeservo.errors import InputError, RunError
+from shapeservo.errors import InputError, OutputError, RunError
 from shapeservo.viz.records import Frame, Scene
 
 __all__ = ["RerunRecorder", "import_rerun"]
@@ -143,7 +143,24 @@ class RerunRecorder:
         self._rec.disconnect()
         self._rec = None
         if self._tmp is not None and self._path is not None:
+            self._check_written(self._tmp, self._path)
             os.replace(self._tmp, self._path)
+
+    @staticmethod
+    def _check_written(tmp: Path, path: Path) -> None:
+        """Refuses a recording that does not read back whole: Rerun's file sink logs a failed write (a
+        full disk) but raises nothing, and leaves a file without its footer."""
+        from shapeservo.viz.server import check_recording
+
+        try:
+            check_recording(tmp)
+        except InputError as exc:
+            tmp.unlink(missing_ok=True)
+            reason = str(exc).removeprefix(str(tmp)).strip()
+            raise OutputError(
+                f"cannot write recording {path}: the file written {reason} (is the disk full?); "
+                "nothing was written there"
+            ) from exc
 
     # ------------------------------------------------------------------ columns
 

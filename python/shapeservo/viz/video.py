@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike
 
 from shapeservo._io import check_output
 from shapeservo._validate import FloatArray, IntArray
-from shapeservo.errors import InputError, RunError
+from shapeservo.errors import InputError, OutputError, RunError
 from shapeservo.viz.records import Frame, Scene
 from shapeservo.viz.style import bgr
 
@@ -55,11 +55,21 @@ class _OrthoView:
         return px
 
 
+def _frame_count(path: Path) -> int:
+    """The frames of the video at ``path`` as its container states them (0 if it does not open)."""
+    capture = cv2.VideoCapture(str(path))
+    try:
+        return max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 0) if capture.isOpened() else 0
+    finally:
+        capture.release()
+
+
 class VideoRecorder:
     """Writes ``path`` (.mp4, mp4v codec) at ``fps`` frames per second, one video frame per recorded frame.
 
     ``path`` is checked here, before the run starts; the video goes to a hidden sibling and is
-    renamed into place by :meth:`close`.
+    renamed into place by :meth:`close` once it reads back with every frame (OpenCV's writer reports
+    no failed write: a full disk left a truncated file that no player opens).
     """
 
     def __init__(self, path: str | Path, *, fps: float, overwrite: bool = False) -> None:
@@ -74,6 +84,7 @@ class VideoRecorder:
         self._scene: Scene | None = None
         self._edges = np.empty((0, 2), np.int64)
         self._view: _OrthoView | None = None
+        self._frames = 0
 
     def start(self, scene: Scene) -> None:
         self._scene = scene
@@ -89,12 +100,21 @@ class VideoRecorder:
         left = self._camera_panel(frame)
         right = self._world_panel(frame)
         self._writer.write(np.hstack([left, right]))
+        self._frames += 1
 
     def close(self) -> None:
         if self._writer is None:
             return
         self._writer.release()
         self._writer = None
+        if self._frames:
+            readable = _frame_count(self._tmp)
+            if readable != self._frames:
+                self._tmp.unlink(missing_ok=True)
+                raise OutputError(
+                    f"cannot write video {self._path}: {readable} of its {self._frames} frames read back "
+                    "(is the disk full?); nothing was written there"
+                )
         os.replace(self._tmp, self._path)
 
     # ------------------------------------------------------------------ panels
