@@ -131,3 +131,26 @@ def test_calibrate_command(tmp_path, capsys):
     assert "pass --overwrite" in capsys.readouterr().err
     assert main(["calibrate", str(blank), "--out", str(out), "--overwrite"]) == 2  # too few views: a clear error
     assert "at least 3 views" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["cam.yaml", "cam.json"])
+def test_a_camera_file_that_does_not_read_back_is_an_output_error(tmp_path, monkeypatch, name) -> None:
+    """OpenCV's FileStorage reports no failed write: on a full disk it leaves an empty file."""
+    import errno
+
+    from shapeservo import calibration
+    from shapeservo.errors import OutputError
+
+    camera = Camera(np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]), size=(640, 480))
+    calibration.save_camera(camera, tmp_path / "ok" / name)
+    assert np.array_equal(calibration.load_camera(tmp_path / "ok" / name).K, camera.K)
+
+    def full_disk(_camera, path, _rms) -> None:
+        if path.suffix == ".json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        path.write_bytes(b"")  # what FileStorage leaves on a full disk, raising nothing
+
+    monkeypatch.setattr(calibration, "_write_camera", full_disk)
+    with pytest.raises(OutputError, match=r"cannot write .*bad[/\\]cam\.(yaml|json)"):
+        calibration.save_camera(camera, tmp_path / "bad" / name)
+    assert list((tmp_path / "bad").iterdir()) == []

@@ -21,7 +21,7 @@ from shapeservo._io import atomic_file, write_json
 from shapeservo._load import read_json, regular_file
 from shapeservo._validate import FloatArray, UInt8Array, choice, integer, real
 from shapeservo.camera import Camera
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, OutputError
 
 if TYPE_CHECKING:
     from cv2.typing import MatLike
@@ -39,7 +39,26 @@ def save_camera(
         raise InputError(f"camera file {path}: use .yaml, .yml, .xml or .json")
     with atomic_file(path, overwrite=overwrite) as tmp:
         _write_camera(camera, tmp, rms)
+        if not _reads_back(tmp, camera):  # FileStorage reports no failed write: a full disk left an empty file
+            raise OutputError(
+                f"cannot write camera file {path}: it does not read back (is the disk full?); nothing was written there"
+            )
     return path
+
+
+def _reads_back(path: Path, camera: Camera) -> bool:
+    """Whether the camera file at ``path`` holds ``camera``'s K."""
+    if path.suffix.lower() not in _YAML:
+        return True  # JSON is written by Python, whose failed writes raise
+    try:  # OpenCV raises SystemError on an empty file
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError):
+        return False
+    try:
+        k = fs.getNode("camera_matrix").mat() if fs.isOpened() else None
+    finally:
+        fs.release()
+    return k is not None and np.array_equal(k, np.asarray(camera.K, np.float64))
 
 
 def _write_camera(camera: Camera, path: Path, rms: float | None) -> None:
