@@ -259,6 +259,21 @@ def test_a_full_disk_gets_one_line_and_leaves_nothing(
     assert list(tmp_path.iterdir()) == []  # no partial file, no temporary
 
 
+def test_make_template_writes_all_four_files_or_none(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def full(self: Template, path: Path) -> None:
+        path.write_bytes(b"PK")  # a partial file, then the disk is full
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Template, "write_npz", full)
+    argv = ["make-template", "--rows", "3", "--cols", "4", "--width", ".1", "--height", ".1", "--dpi", "50"]
+    code, err = _cli([*argv, "--out", str(tmp_path / "s")], capsys)
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert f"cannot write {tmp_path / 's.npz'}: No space left on device" in err, err
+    assert list(tmp_path.iterdir()) == []  # the PNG, PDF and JSON, written first, are not published either
+
+
 def test_make_template_refuses_to_overwrite_before_rendering(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -36,6 +36,15 @@ def test_a_full_disk_is_an_output_error_and_leaves_nothing(tmp_path: Path, kind:
     assert list(tmp_path.iterdir()) == []  # neither the output nor its temporary sibling
 
 
+def test_a_full_disk_inside_a_folder_names_the_folder(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    message = r"cannot write .*run: No space left on device"
+    with pytest.raises(OutputError, match=message) as caught, atomic_dir(out) as d, atomic_file(d / "figure.png"):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    assert ".tmp-" not in str(caught.value)  # not the temporary names
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_other_os_errors_inside_a_writer_pass_through(tmp_path: Path) -> None:
     """Only a write that failed for want of room or of a writable device becomes an OutputError."""
     with pytest.raises(FileNotFoundError), atomic_dir(tmp_path / "run"):

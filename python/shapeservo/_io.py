@@ -25,7 +25,7 @@ from shapeservo.errors import InputError, OutputError
 #: made here, whatever the input (other ``OSError``s pass through unchanged)
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
-__all__ = ["atomic_dir", "atomic_file", "check_output", "json_clean", "write_json"]
+__all__ = ["atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
 
 
 def check_output(path: str | Path, *, overwrite: bool = False, kind: str = "dir") -> Path:
@@ -73,7 +73,8 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
         _replace(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        _raise_write_error(final, exc)
+        # a file of the folder (its own atomic_file named the temporary folder) or the folder itself
+        _raise_write_error(final, exc.__cause__ if isinstance(exc, OutputError) else exc)
         raise
 
 
@@ -99,11 +100,23 @@ def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
         raise
 
 
-def _raise_write_error(final: Path, exc: BaseException) -> None:
+def _raise_write_error(final: Path, exc: BaseException | None) -> None:
     """Raises :class:`OutputError` naming ``final`` when ``exc`` is a write that failed for want of room
     or of a writable device (the partial output is already removed); returns otherwise."""
     if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
         raise OutputError(f"cannot write {final}: {exc.strerror or exc}; nothing was written there") from exc
+
+
+@contextmanager
+def write_errors_name(final: str | Path) -> Iterator[None]:
+    """Inside it, a write that fails for want of room or of a writable device is an :class:`OutputError`
+    naming ``final``: for a writer that fills several temporaries before publishing them together, so
+    that the message names the file that failed (not the last one entered)."""
+    try:
+        yield
+    except OSError as exc:
+        _raise_write_error(Path(final), exc)
+        raise
 
 
 def _replace(tmp: Path, final: Path) -> None:

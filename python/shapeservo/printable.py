@@ -13,6 +13,7 @@ image columns follow the template's x axis and rows its y axis.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -21,7 +22,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._io import atomic_file, check_output, write_json
+from shapeservo._io import atomic_file, check_output, write_errors_name, write_json
 from shapeservo._load import read_json
 from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, integer, real
 from shapeservo.errors import InputError
@@ -301,12 +302,27 @@ def make_template(
             "cells: its bits cannot be drawn; give a larger sheet or marker, or more dpi"
         )
     img, layout = render_sheet(template, spec, ppm)
-    with atomic_file(paths["png"], overwrite=overwrite) as tmp:
-        _write_png(tmp, img, ppm * INCH)
-    with atomic_file(paths["pdf"], overwrite=overwrite) as tmp:
-        _write_pdf(tmp, img, layout)
-    save_marker_template(paths["template"], template, spec, overwrite=overwrite)
+    # All four or none: each goes to a temporary beside it and they are renamed into place together
+    # when every one is written (the NPZ last: a template that loads always has its side file), so a
+    # failed write (a full disk) leaves no sheet without its template.
+    with ExitStack() as stack:
+        tmp = {
+            k: stack.enter_context(atomic_file(paths[k], overwrite=overwrite)) for k in ("template", *_PUBLISHED_FIRST)
+        }
+        writers = {
+            "png": lambda p: _write_png(p, img, ppm * INCH),
+            "pdf": lambda p: _write_pdf(p, img, layout),
+            "markers": lambda p: write_json(p, spec.to_dict(template.n)),
+            "template": template.write_npz,
+        }
+        for key, write in writers.items():
+            with write_errors_name(paths[key]):
+                write(tmp[key])
     return paths
+
+
+#: make_template's outputs renamed into place before the template NPZ (the contexts exit in reverse)
+_PUBLISHED_FIRST = ("markers", "png", "pdf")
 
 
 def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:

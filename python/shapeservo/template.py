@@ -126,9 +126,15 @@ class Template:
 
         An existing file is an InputError unless ``overwrite``.
         """
-        with atomic_file(Path(path), overwrite=overwrite) as tmp, tmp.open("wb") as f:
-            np.savez(f, format=_FORMAT, rest=self.rest, triangles=self.triangles, bending=self.bending)
+        with atomic_file(Path(path), overwrite=overwrite) as tmp:
+            self.write_npz(tmp)
         return Path(path)
+
+    def write_npz(self, path: Path) -> None:
+        """Writes the NPZ of :meth:`save` to ``path`` in place (not atomically: for a writer that publishes
+        it with other files, as ``make_template`` does)."""
+        with path.open("wb") as f:
+            np.savez(f, format=_FORMAT, rest=self.rest, triangles=self.triangles, bending=self.bending)
 
     @classmethod
     def load(cls, path: str | PathLike[str]) -> Template:
