@@ -3,7 +3,10 @@
 Every writer in the package goes through these helpers: the work is written under a
 temporary sibling name (same file system, so the final ``os.replace`` is atomic) and
 renamed into place only when it is complete. A crash or Ctrl-C leaves at most a
-hidden ``.NAME.tmp-*`` sibling, never a folder that looks complete but is not.
+hidden ``.NAME.tmp-*`` sibling, never a folder that looks complete but is not. A write
+that fails for want of room or of a writable device (a full disk or quota, a read-only
+or failing file system) removes the partial output and raises
+:class:`~shapeservo.errors.OutputError` naming the output.
 
 ``shutil`` and ``tempfile`` are imported when a file is written, not when this module is.
 """
