@@ -59,10 +59,38 @@ def test_existing_output_refused_unless_overwrite(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="--overwrite"), atomic_dir(out):
         pass
     assert (out / "old.txt").exists()
-    with atomic_dir(out, overwrite=True) as d:
+    with atomic_dir(out, overwrite=True, outputs=("old.txt", "new.txt")) as d:
         (d / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_overwrite_replaces_an_earlier_output_never_a_folder_of_other_files(tmp_path: Path) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "result.json").write_text("{}")
+    (out / "thesis.tex").write_text("keep me")
+    with pytest.raises(InputError, match=r"holds 'thesis.tex', which this command does not write"):
+        check_output(out, overwrite=True, outputs=("result.json",))
+    with pytest.raises(InputError, match=r"holds 'result.json' and 1 more"), atomic_dir(out, overwrite=True):
+        pass
+    assert (out / "thesis.tex").read_text() == "keep me"
+
+
+def test_the_current_and_home_folders_and_their_ancestors_are_never_replaced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    work = tmp_path / "home" / "me" / "work"
+    work.mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(tmp_path / "home" / "me"))
+    monkeypatch.chdir(work)
+    for folder, why in ((".", "the current folder"), (tmp_path / "home", "the current folder")):
+        with pytest.raises(InputError, match=f"cannot be replaced: it holds {why}"):
+            check_output(folder, overwrite=True)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError, match="cannot be replaced: it holds the home folder"):
+        check_output(tmp_path / "home", overwrite=True)
+    assert work.is_dir()
 
 
 def test_empty_folder_is_usable_and_file_is_not_a_folder(tmp_path: Path) -> None:

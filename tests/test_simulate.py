@@ -126,12 +126,16 @@ def test_unreachable_target_stops_naming_the_arm() -> None:
 def test_cli_output_folders_are_checked_before_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "full"
     out.mkdir()
-    (out / "keep.txt").write_text("a previous run")
+    (out / "result.json").write_text("a previous run")
     assert main(["simulate", "shoe-sole", "--iterations", "2", "--out", str(out), "-q"]) == 2
     assert "exists and is not empty; pass --overwrite" in capsys.readouterr().err
-    assert (out / "keep.txt").read_text() == "a previous run"  # nothing touched
+    assert (out / "result.json").read_text() == "a previous run"  # nothing touched
     assert main(["simulate", "shoe-sole", "--iterations", "2", "--out", str(out), "--overwrite", "-q"]) == 1
     assert sorted(p.name for p in out.iterdir()) == ["errors.png", "result.json", "shapes.png", "trajectory.npz"]
+    (out / "notes.txt").write_text("mine")  # not a file of a run: the folder is no longer just an earlier run
+    assert main(["simulate", "shoe-sole", "--iterations", "2", "--out", str(out), "--overwrite", "-q"]) == 2
+    assert "holds 'notes.txt', which this command does not write" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine"
     assert main(["simulate", "shoe-sole", "--seed", "-1", "-q"]) == 2
     assert "--seed -1 must be an integer >= 0" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse refuses a non-integer seed (exit 2)

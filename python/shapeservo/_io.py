@@ -17,7 +17,7 @@ import errno
 import json
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -31,22 +31,38 @@ _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS,
 __all__ = ["atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
 
 
-def check_output(path: str | Path, *, overwrite: bool = False, kind: str = "dir") -> Path:
+def check_output(
+    path: str | Path, *, overwrite: bool = False, kind: str = "dir", outputs: Collection[str] = ()
+) -> Path:
     """Checks before any work that ``path`` can be written: refuses an existing output unless ``overwrite``.
 
-    ``kind = "dir"``: ``path`` must be absent, an empty folder, or (with ``overwrite``) a folder;
-    ``kind = "file"``: ``path`` must be absent or (with ``overwrite``) a regular file. The parent must
-    be (or be creatable as) a writable folder.
+    ``kind = "dir"``: ``path`` must be absent, an empty folder, or (with ``overwrite``) a folder that
+    holds nothing but ``outputs``, the names the writer puts in it (an earlier output of the same
+    kind): ``overwrite`` replaces an earlier output, never a folder of other files (``--out ~
+    --overwrite`` would otherwise delete the home folder), nor the current or home folder or one of
+    their ancestors, nor a mount point. ``kind = "file"``: ``path`` must be absent or (with
+    ``overwrite``) a regular file. The parent must be (or be creatable as) a writable folder.
     """
     p = Path(path)
     if p.exists() or p.is_symlink():
         if kind == "dir" and not p.is_dir():
             raise InputError(f"output folder {p} exists and is not a folder")
+        reason = _irreplaceable(p) if kind == "dir" else None
+        if reason is not None:
+            raise InputError(f"output folder {p} cannot be replaced: {reason}; give another")
         if kind == "file" and not p.is_file():
             raise InputError(f"output file {p} exists and is not a regular file")
-        non_empty = kind == "file" or any(p.iterdir())
+        entries = [] if kind == "file" else sorted(e.name for e in p.iterdir())
+        non_empty = kind == "file" or bool(entries)
         if non_empty and not overwrite:
             raise InputError(f"{p} exists and is not empty; pass --overwrite (overwrite=True) to replace it")
+        foreign = [e for e in entries if e not in outputs]
+        if foreign:
+            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+            raise InputError(
+                f"output folder {p} holds {foreign[0]!r}{more}, which this command does not write: it is not "
+                "replaced, even with --overwrite (overwrite=True); give another folder"
+            )
     parent = p.absolute().parent
     existing = parent
     while not existing.exists():
@@ -56,16 +72,37 @@ def check_output(path: str | Path, *, overwrite: bool = False, kind: str = "dir"
     return p
 
 
+def _irreplaceable(p: Path) -> str | None:
+    """Why folder ``p`` must never be replaced by an output (the current folder or the home folder or one
+    of their ancestors, a mount point), or ``None``: ``--overwrite`` is for an earlier output, and
+    replacing such a folder would delete far more than that (or fail half-way)."""
+    target = p.resolve()
+    here = Path.cwd().resolve()
+    if target == here or target in here.parents:
+        return f"it holds the current folder {here}"
+    try:
+        home = Path.home().resolve()
+    except (RuntimeError, KeyError):  # no HOME and no password entry
+        home = None
+    if home is not None and (target == home or target in home.parents):
+        return f"it holds the home folder {home}"
+    if os.path.ismount(target):
+        return "it is a mount point"
+    return None
+
+
 @contextmanager
-def atomic_dir(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
+def atomic_dir(path: str | Path, *, overwrite: bool = False, outputs: Collection[str] = ()) -> Iterator[Path]:
     """Yields a fresh temporary folder; on a clean exit it replaces ``path`` in one rename.
 
-    On an exception the temporary folder is removed and ``path`` is left as it was.
+    ``outputs``: the names the writer puts in the folder, which an existing ``path`` may hold and
+    still be replaced with ``overwrite`` (:func:`check_output`). On an exception the temporary folder
+    is removed and ``path`` is left as it was.
     """
     import shutil
     import tempfile
 
-    final = check_output(path, overwrite=overwrite, kind="dir")
+    final = check_output(path, overwrite=overwrite, kind="dir", outputs=outputs)
     try:
         final.absolute().parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.absolute().parent))
@@ -129,7 +166,11 @@ def _replace(tmp: Path, final: Path) -> None:
 
     if final.exists():
         trash = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.absolute().parent))
-        os.replace(final, trash / final.name)
+        try:
+            os.replace(final, trash / final.name)
+        except OSError:
+            trash.rmdir()
+            raise
         os.replace(tmp, final)
         shutil.rmtree(trash, ignore_errors=True)
     else:

@@ -30,11 +30,15 @@ from shapeservo.errors import InputError
 __all__ = ["ClientKeys", "ServerKeys", "make_keys"]
 
 
+#: what a key folder holds; ``overwrite`` replaces only a folder of these
+_KEY_FILES = ("server.key", "server.key_secret", "client.key", "client.key_secret", "authorized_clients")
+
+
 def make_keys(folder: str | Path, *, overwrite: bool = False) -> Path:
     """Writes a fresh server and client key pair into ``folder`` (atomically; refused if it exists unless asked)."""
     if not zmq.has("curve"):
         raise InputError("this libzmq has no CURVE support; install pyzmq's wheel, which bundles libsodium")
-    with atomic_dir(folder, overwrite=overwrite) as tmp:
+    with atomic_dir(folder, overwrite=overwrite, outputs=_KEY_FILES) as tmp:
         for name in ("server", "client"):
             _, secret = zmq.auth.create_certificates(str(tmp), name)
             os.chmod(secret, 0o600)

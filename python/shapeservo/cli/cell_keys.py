@@ -11,7 +11,7 @@ EXAMPLE = "shapeservo cell-keys keys/"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("folder", help="new folder for the keys (refused if it exists and is not empty)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing key folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing key folder (one of key files only)")
 
 
 def run(args: argparse.Namespace) -> int:

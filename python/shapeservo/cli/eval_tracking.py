@@ -22,18 +22,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_output(p, "folder: writes eval_tracking.json and eval_tracking.png (written when the run ends)")
 
 
+#: what --out holds; --overwrite replaces only a folder of these
+_FILES = ("eval_tracking.json", "eval_tracking.png")
+
+
 def run(args: argparse.Namespace) -> int:
     from shapeservo.evaluation import eval_tracking_matches
 
     counts = int_list("--counts", args.counts)
     if args.out:
-        check_output(args.out, overwrite=args.overwrite)
+        check_output(args.out, overwrite=args.overwrite, outputs=_FILES)
     report = eval_tracking_matches(
         frames=args.frames, counts=counts, draws=args.draws, seed=args.seed, max_curvature=args.curvature
     )
     print(report.table())
     if args.out:
-        with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+        with atomic_dir(args.out, overwrite=args.overwrite, outputs=_FILES) as tmp:
             write_json(tmp / "eval_tracking.json", report.to_dict())
             report.plot(tmp / "eval_tracking.png")
         out = Path(args.out)

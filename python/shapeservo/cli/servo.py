@@ -18,7 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (result.json, cell.json, trajectory.npz, figures)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the cell's)")
     p.add_argument("--dry-run", action="store_true", help="compute and log every command, send none")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier run's --out folder (one of a run's files only)"
+    )
     add_recording_arguments(p, video=False, overwrite=False)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -32,9 +34,9 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.cell.build import build_cell
     from shapeservo.cell.cell_config import load_cell_file
     from shapeservo.cell.run import servo_cell
-    from shapeservo.sim.outputs import write_outputs
+    from shapeservo.sim.outputs import RUN_FILES, write_outputs
 
-    check_output(args.out, overwrite=args.overwrite)
+    check_output(args.out, overwrite=args.overwrite, outputs=(*RUN_FILES, "cell.json"))
     iterations = None if args.iterations is None else integer("--iterations", args.iterations, 1)
     spec, base = load_cell_file(args.cell)
     recorder = recorder_from_args(args, fps=spec.loop_rate_hz)  # --record checked before any robot moves

@@ -42,7 +42,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="output directory (default runs/NAME-seedN; runs/NAME-images-seedN with --perception images; "
         "the --set keys and values before -seedN)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out folder, --record, --video")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier run's --out folder (one of a run's files only), --record, --video",
+    )
     p.add_argument(
         "--perception",
         choices=["synthetic", "images"],
@@ -91,9 +95,12 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo._io import check_output
     from shapeservo.errors import InputError
     from shapeservo.servo import simulate
+    from shapeservo.sim.outputs import RUN_FILES
 
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed} must be an integer >= 0")
+    if args.out == "":
+        raise InputError("--out is empty: give a folder, or no --out for the default (runs/NAME-seedN)")
     if args.detection_jitter is not None and args.perception != "images":
         raise InputError("--detection-jitter is for --perception images (the synthetic matches take noise.sigma_px)")
     if args.detection_jitter is not None and not args.detection_jitter >= 0:
@@ -102,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
     seed = args.seed if args.seed is not None else scenario.seed
     mode = "" if args.perception == "synthetic" else f"-{args.perception}"
     sets = f"-{combo.name}" if combo.assignments else ""
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}{mode}{sets}-seed{seed}"
-    check_output(out, overwrite=args.overwrite)
+    out = Path(args.out) if args.out is not None else Path("runs") / f"{scenario.name}{mode}{sets}-seed{seed}"
+    check_output(out, overwrite=args.overwrite, outputs=RUN_FILES)
     recorder = recorder_from_args(args, fps=recording_fps(args))  # --record / --video checked before the run too
     try:
         result = simulate(

@@ -14,7 +14,10 @@ if TYPE_CHECKING:
     from shapeservo.sim.records import ServoResult
     from shapeservo.sim.setup import ServoSetup
 
-__all__ = ["write_outputs"]
+__all__ = ["RUN_FILES", "write_outputs"]
+
+#: what a run folder holds (besides ``extra_json``); ``--overwrite`` replaces only a folder of these
+RUN_FILES = ("result.json", "trajectory.npz", "errors.png", "shapes.png")
 
 
 def write_outputs(
@@ -30,11 +33,12 @@ def write_outputs(
     ``extra_json``: more JSON files for the same folder (file name -> data), e.g. a cell run's cell.json.
 
     The folder appears complete or not at all (:func:`shapeservo._io.atomic_dir`); an existing
-    non-empty ``out_dir`` is refused unless ``overwrite``.
+    non-empty ``out_dir`` is refused unless ``overwrite``, and even then unless it holds nothing
+    but these files (an earlier run's).
     """
     from shapeservo.plots import first_snap, plot_errors, plot_shapes
 
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, outputs=(*RUN_FILES, *(extra_json or {}))) as tmp:
         write_json(tmp / "result.json", result.to_dict())
         for name, data in (extra_json or {}).items():
             write_json(tmp / name, data)

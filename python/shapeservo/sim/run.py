@@ -107,6 +107,7 @@ def simulate(
     iteration, given one frame per completed iteration and closed when the loop ends.
     """
     from shapeservo._io import check_output
+    from shapeservo.sim.outputs import RUN_FILES
 
     s = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = s.seed if seed is None else _seed(seed)
@@ -118,7 +119,7 @@ def simulate(
     if perception == "synthetic" and detection_jitter_px is not None:
         raise InputError(_NO_DETECTIONS)
     if out_dir is not None:
-        check_output(out_dir, overwrite=overwrite)
+        check_output(out_dir, overwrite=overwrite, outputs=RUN_FILES)
     drawn = None
     if setup is not None:
         if s.vary.active:
