@@ -132,6 +132,15 @@ def test_a_grid_that_puts_a_patch_on_one_line_is_refused_before_the_run(capsys: 
     assert len(err) == 1 and "arms[0].patch = [24, 25, 32, 33]: its particles lie on one line" in err[0]
 
 
+def test_a_grid_of_sliver_cells_is_refused_naming_the_cells() -> None:
+    data = _raw("a4-sheet")  # 8 x 8 over 0.297 x 0.21 m: cells 42 x 30 mm
+    data["template"].update(width=0.297 * 1e-3)  # 0.042 x 30 mm: 705 times apart, allowed
+    assert parse_scenario(data).template.n == 64
+    data["template"].update(width=1e-9)
+    with pytest.raises(ShapeServoError, match=r"cells are 1.43e-10 x 0.03 m .* over 1000 times apart"):
+        parse_scenario(data)
+
+
 def test_a_points_template_with_a_patch_on_one_line_is_refused() -> None:
     data = _raw("shoe-sole")
     points = data["template"]["points"]

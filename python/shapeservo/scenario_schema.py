@@ -121,6 +121,10 @@ class LookAtPose(Pose):
         return t
 
 
+#: the largest ratio of a grid cell's sides (a ribbon 1 m by 1 cm sampled 8 x 8 has 100)
+_MAX_CELL_RATIO = 1000.0
+
+
 class TemplateTable(_Table):
     """``[template]``: a grid (rows, cols, width, height in m) or explicit points (and triangles); both β."""
 
@@ -146,6 +150,13 @@ class TemplateTable(_Table):
                 raise ValueError(f"kind = {self.kind!r} takes no {k}")
         if self.triangles and self.points and max(max(t) for t in self.triangles) >= len(self.points):
             raise ValueError(f"triangles: a vertex id is outside the points (0..{len(self.points) - 1})")
+        if self.kind == "grid" and self.rows and self.cols and self.width and self.height:
+            dx, dy = self.width / (self.cols - 1), self.height / (self.rows - 1)
+            if max(dx, dy) > _MAX_CELL_RATIO * min(dx, dy):
+                raise ValueError(
+                    f"the grid's cells are {dx:.3g} x {dy:.3g} m (width / (cols - 1) by height / (rows - 1)): "
+                    f"sides over {_MAX_CELL_RATIO:g} times apart make sliver triangles that hold no shape"
+                )
         return self
 
 
