@@ -87,6 +87,12 @@ def after_targets(n: int, action: Callable[[Cell], None]) -> Callable[[Cell], No
     return inject
 
 
+def test_simulated_camera_noise_beyond_the_image_is_refused(tmp_path: Path) -> None:
+    spec, base = load_cell_file(write_cell(tmp_path, {"jitter_px = 0.0": "jitter_px = 1e308"}))
+    with pytest.raises(InputError, match=r"camera\.jitter_px = 1e\+308 exceeds the image's diagonal \(800 px\)"):
+        build_cell(spec, base).close()
+
+
 # ------------------------------------------------------------------ the whole path
 
 

@@ -141,6 +141,19 @@ def test_a_grid_of_sliver_cells_is_refused_naming_the_cells() -> None:
         parse_scenario(data)
 
 
+def test_pixel_noise_beyond_the_image_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    data = _raw("a4-sheet")  # a 640 x 480 camera: 800 px diagonal
+    data["noise"]["sigma_px"] = 800.0
+    assert parse_scenario(data).sigma_px == 800.0
+    data["noise"]["sigma_px"] = 1e308  # drew infinite pixels, refused deep in the run as "non-finite pixels"
+    with pytest.raises(ShapeServoError, match=r"noise.sigma_px = 1e\+308 exceeds the image's diagonal \(800 px"):
+        parse_scenario(data)
+    argv = ["simulate", "a4-sheet", "--perception", "images", "--detection-jitter", "1e308", "-q"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--detection-jitter 1e+308 exceeds the image's diagonal (800 px)" in err[0], err
+
+
 def test_a_points_template_with_a_patch_on_one_line_is_refused() -> None:
     data = _raw("shoe-sole")
     points = data["template"]["points"]

@@ -329,6 +329,16 @@ class ScenarioFile(_Table):
     world: WorldTable = WorldTable()
     vary: VaryTable = VaryTable()
 
+    @model_validator(mode="after")
+    def _noise_within_the_image(self) -> ScenarioFile:
+        diagonal = float(np.hypot(self.camera.width, self.camera.height))
+        if self.noise.sigma_px > diagonal:
+            raise ValueError(
+                f"noise.sigma_px = {self.noise.sigma_px:g} exceeds the image's diagonal ({diagonal:.0f} px of a "
+                f"{self.camera.width} x {self.camera.height} camera): the matches would be noise alone"
+            )
+        return self
+
 
 def validate(data: Any) -> ScenarioFile:
     """The checked file; raises :class:`InputError` naming the first bad key and its value."""

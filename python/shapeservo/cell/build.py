@@ -200,6 +200,12 @@ def _cameras(
     if cam.source == "sim":
         if sim is None:
             raise InputError("camera.source = 'sim' needs the simulated robot: a link with address = 'sim'")
+        diagonal = float(np.hypot(*setup.camera.size)) if setup.camera.size is not None else np.inf
+        if cam.jitter_px > diagonal:
+            raise InputError(
+                f"camera.jitter_px = {cam.jitter_px:g} exceeds the image's diagonal ({diagonal:.0f} px): "
+                "the detections would be noise alone"
+            )
         view = RenderedView(setup.true_template, setup.camera, setup.patch_groups, reference_shape=setup.initial_shape)
         live = CameraPerception(
             RenderedSource(view, sim, rng), view.matcher, rng, matches=matches, jitter_px=cam.jitter_px

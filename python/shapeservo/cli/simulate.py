@@ -106,6 +106,12 @@ def run(args: argparse.Namespace) -> int:
     if args.detection_jitter is not None and not args.detection_jitter >= 0:
         raise InputError(f"--detection-jitter {args.detection_jitter} must be a number of pixels >= 0")
     scenario, combo = _scenario(args.scenario, args.sets)
+    diagonal = math.hypot(*scenario.image_size)
+    if args.detection_jitter is not None and args.detection_jitter > diagonal:
+        raise InputError(
+            f"--detection-jitter {args.detection_jitter:g} exceeds the image's diagonal ({diagonal:.0f} px): "
+            "the detections would be noise alone"
+        )
     seed = args.seed if args.seed is not None else scenario.seed
     mode = "" if args.perception == "synthetic" else f"-{args.perception}"
     sets = f"-{combo.name}" if combo.assignments else ""

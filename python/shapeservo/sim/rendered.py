@@ -72,8 +72,11 @@ class RenderedView:
         self.matcher = ArucoMatcher(self.spec)
         self.camera = camera
         self.noise_sigma, self.blur_sigma = float(noise_sigma), float(blur_sigma)
-        if not (np.isfinite(jitter_px) and jitter_px >= 0):
-            raise InputError(f"jitter_px = {jitter_px} must be >= 0")
+        diagonal = float(np.hypot(*camera.size)) if camera.size is not None else np.inf
+        if not (np.isfinite(jitter_px) and 0 <= jitter_px <= diagonal):
+            raise InputError(
+                f"jitter_px = {jitter_px} must be >= 0 and at most the image's diagonal ({diagonal:.0f} px)"
+            )
         self.jitter_px = float(jitter_px)
         rest = template.rest
         self._patches: list[tuple[np.ndarray, np.ndarray]] = []
