@@ -123,8 +123,11 @@ def test_the_pool_forks_only_before_the_core_used_its_threads() -> None:
     assert done.stdout.split() == ["False", "True", "True", "False"]
 
 
-def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished, tmp_path) -> None:
-    from shapeservo.errors import RunError
+def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished, tmp_path, monkeypatch) -> None:
+    import errno
+
+    import matplotlib.figure
+    from shapeservo.errors import InputError, OutputError, RunError
     from shapeservo.sweep.drawer import Drawer
     from shapeservo.sweep.summary import SweepSummary
 
@@ -133,8 +136,19 @@ def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished,
     Drawer().draw(summary, curves, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     (tmp_path / "a-file").write_text("")
-    with pytest.raises(RunError, match=r"drawing .*cannot write"):
-        Drawer().draw(summary, curves, tmp_path / "a-file" / "sweep.png")
+    with pytest.raises(InputError, match=r"cannot write .*a-file/sweep.png: .* is not a writable folder"):
+        Drawer().draw(summary, curves, tmp_path / "a-file" / "sweep.png")  # the package's own error, as raised
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full)  # before the fork: the drawer has it
+    with pytest.raises(OutputError, match=r"^cannot write .*full.png: No space left on device"):
+        Drawer().draw(summary, curves, tmp_path / "full.png")
+    assert not (tmp_path / "full.png").exists()
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda *a, **k: 1 / 0)  # anything else: a RunError
+    with pytest.raises(RunError, match=r"drawing .*odd.png: ZeroDivisionError"):
+        Drawer().draw(summary, curves, tmp_path / "odd.png")
 
 
 def test_the_drawing_process_prebuilds_the_figure_that_a_fresh_draw_gives(finished, tmp_path) -> None:

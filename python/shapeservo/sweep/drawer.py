@@ -22,7 +22,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from shapeservo.errors import RunError
+from shapeservo.errors import RunError, ShapeServoError
 from shapeservo.sweep.procs import forking
 
 if TYPE_CHECKING:
@@ -66,6 +66,8 @@ def _serve(conn: Connection, layout: Layout | None) -> None:
         else:
             draw(summary, curves, path)
         conn.send(None)
+    except ShapeServoError as exc:  # one that names its output (a full disk: OutputError), raised as it is
+        conn.send(exc)
     except Exception as exc:  # handed to the driver, which raises it
         conn.send(f"{type(exc).__name__}: {exc}")
 
@@ -90,6 +92,8 @@ class Drawer:
         except EOFError:
             error = "the drawing process died"
         self.close()
+        if isinstance(error, ShapeServoError):
+            raise error
         if error is not None:
             raise RunError(f"drawing {path}: {error}")
 
