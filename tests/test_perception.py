@@ -153,6 +153,13 @@ def test_bad_frames_are_flagged_not_fatal(tmp_path, sheet, spec, camera, sequenc
     assert run.ok.tolist() == [True, False, True, False, True]
     assert run.flags[1] and run.flags[2] and run.flags[3] and not run.flags[0]
     assert run.n_seen[2] == 0
+    out = run.save(tmp_path / "run.npz")
+    with np.load(out) as saved:
+        assert saved["ok"].tolist() == run.ok.tolist() and list(saved["names"]) == list("abcde")
+    with pytest.raises(ShapeServoError, match="pass --overwrite"):  # nothing overwritten unasked
+        run.save(out)
+    run.save(out, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz"]  # no temporary left behind
 
 
 def test_bad_sources_raise(tmp_path):

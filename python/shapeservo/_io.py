@@ -49,7 +49,7 @@ def check_output(
             raise InputError(f"output folder {p} exists and is not a folder")
         reason = _irreplaceable(p) if kind == "dir" else None
         if reason is not None:
-            raise InputError(f"output folder {p} cannot be replaced: {reason}; give another")
+            raise InputError(f"output folder {p} cannot be replaced: {reason}; give a new folder (e.g. {p / 'run'})")
         if kind == "file" and not p.is_file():
             raise InputError(f"output file {p} exists and is not a regular file")
         entries = [] if kind == "file" else sorted(e.name for e in p.iterdir())

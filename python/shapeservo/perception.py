@@ -13,12 +13,14 @@ import logging
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from os import PathLike
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
+from shapeservo._io import atomic_file
 from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, float_array, id_array, integer, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, TrackingDivergedError
@@ -483,7 +485,6 @@ def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
     inside a folder gives (name, None) so that the run goes on. A URL (``rtsp://``,
     ``http://``, ...: anything with ``://``) is opened by OpenCV's ``VideoCapture``.
     """
-    from pathlib import Path
 
     if isinstance(source, int) or (isinstance(source, str) and source.isdigit()):
         cap = cv2.VideoCapture(int(source))
@@ -520,7 +521,6 @@ def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
 def source_length(source: str | int) -> int | None:
     """The number of frames :func:`open_source` will give: the images of a folder, 1 for an image, the frame
     count a video declares; None for a camera or a video that declares none."""
-    from pathlib import Path
 
     if isinstance(source, int) or (isinstance(source, str) and source.isdigit()):
         return None
@@ -563,17 +563,26 @@ class TrackRun:
     residual: FloatArray
     iterations: IntArray
 
-    def save(self, path: str | PathLike[str]) -> None:
-        np.savez(
-            str(path),
-            shapes=self.shapes,
-            n_seen=self.n_seen,
-            ok=self.ok,
-            flags=np.asarray(self.flags, dtype=str),
-            names=np.asarray(self.names, dtype=str),
-            residual=self.residual,
-            iterations=self.iterations,
-        )
+    def save(self, path: str | PathLike[str], *, overwrite: bool = False) -> Path:
+        """Writes the run as NPZ to ``path``, atomically; an existing file is an InputError unless
+        ``overwrite``. Returns the path."""
+        with atomic_file(Path(path), overwrite=overwrite) as tmp:
+            self.write_npz(tmp)
+        return Path(path)
+
+    def write_npz(self, path: Path) -> None:
+        """The NPZ of :meth:`save` written to ``path`` in place (for a writer that publishes it itself)."""
+        with path.open("wb") as f:  # a file object: np.savez would add .npz to a name without it
+            np.savez(
+                f,
+                shapes=self.shapes,
+                n_seen=self.n_seen,
+                ok=self.ok,
+                flags=np.asarray(self.flags, dtype=str),
+                names=np.asarray(self.names, dtype=str),
+                residual=self.residual,
+                iterations=self.iterations,
+            )
 
 
 def _known(ids: ArrayLike | None, pts: ArrayLike | None, n: int) -> tuple[IntArray | None, FloatArray | None]:

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
             recorder=recorder,
         )
         _summary(result)
-        result.save(tmp)
+        result.write_npz(tmp)
     print(f"wrote {' and '.join(outputs)}")
     return 0
 
