@@ -91,6 +91,13 @@ def test_the_current_and_home_folders_and_their_ancestors_are_never_replaced(
     with pytest.raises(InputError, match="cannot be replaced: it holds the home folder"):
         check_output(tmp_path / "home", overwrite=True)
     assert work.is_dir()
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    monkeypatch.chdir(gone)
+    gone.rmdir()  # a shell left in a deleted folder: an absolute output is still checked, not a traceback
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "result.json").write_text("{}")
+    assert check_output(tmp_path / "run", overwrite=True, outputs=("result.json",)) == tmp_path / "run"
 
 
 def test_empty_folder_is_usable_and_file_is_not_a_folder(tmp_path: Path) -> None:

@@ -77,8 +77,11 @@ def _irreplaceable(p: Path) -> str | None:
     of their ancestors, a mount point), or ``None``: ``--overwrite`` is for an earlier output, and
     replacing such a folder would delete far more than that (or fail half-way)."""
     target = p.resolve()
-    here = Path.cwd().resolve()
-    if target == here or target in here.parents:
+    try:
+        here: Path | None = Path.cwd().resolve()
+    except FileNotFoundError:  # the current folder was deleted: it cannot be replaced either
+        here = None
+    if here is not None and (target == here or target in here.parents):
         return f"it holds the current folder {here}"
     try:
         home = Path.home().resolve()
