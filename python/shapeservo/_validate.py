@@ -126,6 +126,14 @@ def choice(name: str, value: Any, options: Sequence[str]) -> str:
     return value
 
 
+def noise_within_image(label: str, sigma_px: float, image_size: tuple[int, int] | None) -> None:
+    """Refuses pixel noise σ above the image's diagonal (the matches would be noise alone; 1e308 draws
+    infinite pixels), naming ``label`` (e.g. ``"noise.sigma_px = 5"``). No bound without an image size."""
+    diagonal = math.hypot(*image_size) if image_size is not None else math.inf
+    if sigma_px > diagonal:
+        raise InputError(f"{label} exceeds the image's diagonal ({diagonal:.0f} px): the matches would be noise alone")
+
+
 def _check_range(name: str, value: float, lo: float | None, hi: float | None) -> None:
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise InputError(f"{name} = {value} is out of range: {' and '.join(_bounds(lo, hi))}")

@@ -13,6 +13,7 @@ image columns follow the template's x axis and rows its y axis.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from os import PathLike
@@ -305,24 +306,18 @@ def make_template(
     # All four or none: each goes to a temporary beside it and they are renamed into place together
     # when every one is written (the NPZ last: a template that loads always has its side file), so a
     # failed write (a full disk) leaves no sheet without its template.
+    writers: dict[str, Callable[[Path], None]] = {  # entered in this order, published in reverse: the NPZ last
+        "template": template.write_npz,
+        "markers": lambda p: write_json(p, spec.to_dict(template.n)),
+        "png": lambda p: _write_png(p, img, ppm * INCH),
+        "pdf": lambda p: _write_pdf(p, img, layout),
+    }
     with ExitStack() as stack:
-        tmp = {
-            k: stack.enter_context(atomic_file(paths[k], overwrite=overwrite)) for k in ("template", *_PUBLISHED_FIRST)
-        }
-        writers = {
-            "png": lambda p: _write_png(p, img, ppm * INCH),
-            "pdf": lambda p: _write_pdf(p, img, layout),
-            "markers": lambda p: write_json(p, spec.to_dict(template.n)),
-            "template": template.write_npz,
-        }
         for key, write in writers.items():
+            tmp = stack.enter_context(atomic_file(paths[key], overwrite=overwrite))
             with write_errors_name(paths[key]):
-                write(tmp[key])
+                write(tmp)
     return paths
-
-
-#: make_template's outputs renamed into place before the template NPZ (the contexts exit in reverse)
-_PUBLISHED_FIRST = ("markers", "png", "pdf")
 
 
 def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:

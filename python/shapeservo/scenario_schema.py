@@ -17,7 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from shapeservo import _core
 from shapeservo._schema_errors import describe
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, noise_within_image
 from shapeservo.errors import InputError, ShapeServoError
 
 __all__ = [
@@ -331,12 +331,8 @@ class ScenarioFile(_Table):
 
     @model_validator(mode="after")
     def _noise_within_the_image(self) -> ScenarioFile:
-        diagonal = float(np.hypot(self.camera.width, self.camera.height))
-        if self.noise.sigma_px > diagonal:
-            raise ValueError(
-                f"noise.sigma_px = {self.noise.sigma_px:g} exceeds the image's diagonal ({diagonal:.0f} px of a "
-                f"{self.camera.width} x {self.camera.height} camera): the matches would be noise alone"
-            )
+        size = (self.camera.width, self.camera.height)
+        noise_within_image(f"noise.sigma_px = {self.noise.sigma_px:g}", self.noise.sigma_px, size)
         return self
 
 

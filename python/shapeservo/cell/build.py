@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, noise_within_image
 from shapeservo.cell.camera import CameraPerception, FrameSource, RenderedSource, open_camera
 from shapeservo.cell.cell_config import CellFile
 from shapeservo.cell.keys import ClientKeys, ServerKeys, make_keys
@@ -200,12 +200,7 @@ def _cameras(
     if cam.source == "sim":
         if sim is None:
             raise InputError("camera.source = 'sim' needs the simulated robot: a link with address = 'sim'")
-        diagonal = float(np.hypot(*setup.camera.size)) if setup.camera.size is not None else np.inf
-        if cam.jitter_px > diagonal:
-            raise InputError(
-                f"camera.jitter_px = {cam.jitter_px:g} exceeds the image's diagonal ({diagonal:.0f} px): "
-                "the detections would be noise alone"
-            )
+        noise_within_image(f"camera.jitter_px = {cam.jitter_px:g}", cam.jitter_px, setup.camera.size)
         view = RenderedView(setup.true_template, setup.camera, setup.patch_groups, reference_shape=setup.initial_shape)
         live = CameraPerception(
             RenderedSource(view, sim, rng), view.matcher, rng, matches=matches, jitter_px=cam.jitter_px

@@ -93,6 +93,7 @@ def _scenario(name_or_path: str, sets: list[str]) -> tuple[Scenario, Combination
 
 def run(args: argparse.Namespace) -> int:
     from shapeservo._io import check_output
+    from shapeservo._validate import noise_within_image
     from shapeservo.errors import InputError
     from shapeservo.servo import simulate
     from shapeservo.sim.outputs import RUN_FILES
@@ -106,12 +107,8 @@ def run(args: argparse.Namespace) -> int:
     if args.detection_jitter is not None and not args.detection_jitter >= 0:
         raise InputError(f"--detection-jitter {args.detection_jitter} must be a number of pixels >= 0")
     scenario, combo = _scenario(args.scenario, args.sets)
-    diagonal = math.hypot(*scenario.image_size)
-    if args.detection_jitter is not None and args.detection_jitter > diagonal:
-        raise InputError(
-            f"--detection-jitter {args.detection_jitter:g} exceeds the image's diagonal ({diagonal:.0f} px): "
-            "the detections would be noise alone"
-        )
+    if args.detection_jitter is not None:
+        noise_within_image(f"--detection-jitter {args.detection_jitter:g}", args.detection_jitter, scenario.image_size)
     seed = args.seed if args.seed is not None else scenario.seed
     mode = "" if args.perception == "synthetic" else f"-{args.perception}"
     sets = f"-{combo.name}" if combo.assignments else ""

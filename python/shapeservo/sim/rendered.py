@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from shapeservo import _core
-from shapeservo._validate import FloatArray, IntArray, UInt8Array
+from shapeservo._validate import FloatArray, IntArray, UInt8Array, noise_within_image
 from shapeservo.errors import InputError
 from shapeservo.sim.perception import Observation, average_frames
 from shapeservo.template import Template
@@ -72,11 +72,9 @@ class RenderedView:
         self.matcher = ArucoMatcher(self.spec)
         self.camera = camera
         self.noise_sigma, self.blur_sigma = float(noise_sigma), float(blur_sigma)
-        diagonal = float(np.hypot(*camera.size)) if camera.size is not None else np.inf
-        if not (np.isfinite(jitter_px) and 0 <= jitter_px <= diagonal):
-            raise InputError(
-                f"jitter_px = {jitter_px} must be >= 0 and at most the image's diagonal ({diagonal:.0f} px)"
-            )
+        if not (np.isfinite(jitter_px) and jitter_px >= 0):
+            raise InputError(f"jitter_px = {jitter_px} must be >= 0")
+        noise_within_image(f"jitter_px = {jitter_px:g}", jitter_px, camera.size)
         self.jitter_px = float(jitter_px)
         rest = template.rest
         self._patches: list[tuple[np.ndarray, np.ndarray]] = []
