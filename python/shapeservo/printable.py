@@ -321,13 +321,9 @@ def make_template(
 
 
 def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:
-    try:
-        from PIL import Image  # matplotlib depends on Pillow; it records the DPI for true-scale printing
+    from PIL import Image  # a dependency of matplotlib; unlike cv2.imwrite it records the DPI for true-scale printing
 
-        Image.fromarray(img).save(path, dpi=(dpi, dpi))
-    except ImportError:  # pragma: no cover
-        if not cv2.imwrite(str(path), img):
-            raise InputError(f"cannot write {path}") from None
+    Image.fromarray(img).save(path, dpi=(dpi, dpi))
 
 
 def _write_pdf(path: Path, img: np.ndarray, layout: SheetLayout) -> None:
