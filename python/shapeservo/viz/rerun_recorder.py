@@ -150,17 +150,15 @@ class RerunRecorder:
     def _check_written(tmp: Path, path: Path) -> None:
         """Refuses a recording that does not read back whole: Rerun's file sink logs a failed write (a
         full disk) but raises nothing, and leaves a file without its footer."""
-        from shapeservo.viz.server import check_recording
+        from shapeservo.viz.server import recording_fault
 
-        try:
-            check_recording(tmp)
-        except InputError as exc:
+        fault = recording_fault(tmp)
+        if fault is not None:
             tmp.unlink(missing_ok=True)
-            reason = str(exc).removeprefix(str(tmp)).strip()
             raise OutputError(
-                f"cannot write recording {path}: the file written {reason} (is the disk full?); "
+                f"cannot write recording {path}: the file written {fault} (is the disk full?); "
                 "nothing was written there"
-            ) from exc
+            )
 
     # ------------------------------------------------------------------ columns
 

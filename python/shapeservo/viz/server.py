@@ -35,24 +35,33 @@ HOST = "127.0.0.1"
 
 def check_recording(path: str | Path) -> Path:
     """``path`` if it is a complete Rerun recording; an :class:`InputError` in one line otherwise."""
-    import_rerun()
-    from rerun.chunk import RrdReader
-
     p = Path(path)
     if not p.is_file():
         raise InputError(f"recording {p} does not exist or is not a file")
+    fault = recording_fault(p)
+    if fault is not None:
+        raise InputError(f"{p} {fault}")
+    return p
+
+
+def recording_fault(path: Path) -> str | None:
+    """What is wrong with the Rerun recording file ``path`` (a predicate: "is truncated ..."), or None
+    when it reads back whole."""
+    import_rerun()
+    from rerun.chunk import RrdReader
+
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            stores = RrdReader(p).recordings()
+            stores = RrdReader(path).recordings()
         except (RuntimeError, OSError, ValueError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise InputError(f"{p} is not a Rerun recording (.rrd): {first}") from exc
+            return f"is not a Rerun recording (.rrd): {first}"
     if any("no footer" in str(w.message) for w in caught):
-        raise InputError(f"{p} is truncated (no footer: the writer stopped before closing it)")
+        return "is truncated (no footer: the writer stopped before closing it)"
     if not stores:
-        raise InputError(f"{p} holds no recording")
-    return p
+        return "holds no recording"
+    return None
 
 
 def check_port(port: int, what: str) -> None:
