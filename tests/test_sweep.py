@@ -37,6 +37,7 @@ from shapeservo.sweep import (
 from shapeservo.sweep.pool import InProcess
 from shapeservo.sweep.run import RunOutput, simulate_run
 from shapeservo.sweep.spec import Combination, combinations
+from shapeservo.sweep.summary import percent
 
 SEEDS = "0-3"
 N_RUNS = 8
@@ -242,6 +243,21 @@ def test_wilson_interval_matches_the_closed_form_values() -> None:
         for k in range(n + 1):
             lo, hi = wilson_interval(k, n)
             assert 0.0 <= lo <= k / n <= hi <= 1.0
+
+
+def test_percentages_read_0_or_100_only_when_exact() -> None:
+    # 1000/1000: the Wilson interval is 99.6-100 %, which the tables printed as "100-100 %"
+    lo, hi = wilson_interval(1000, 1000)
+    assert (percent(lo), percent(hi), percent(1.0)) == ("99.6", "100", "100")
+    assert (percent(0.0), percent(0.8), percent(0.12345), percent(0.9996), percent(4e-5)) == (
+        "0",
+        "80",
+        "12",
+        "99.96",
+        "0.004",
+    )
+    for k in range(1, 5000):  # no rate strictly between 0 and 1 reads as either end
+        assert percent(k / 5000) not in ("0", "100", "0.0", "100.0")
 
 
 def test_summary_equals_what_the_run_files_say(reference) -> None:

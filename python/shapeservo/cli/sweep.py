@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
     # 20-run a4-sheet sweep (its workers each had one, competing with the other worker's core).
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from shapeservo.sweep import sweep
+    from shapeservo.sweep.summary import percent
 
     summary = sweep(
         args.scenario,
@@ -64,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
         for r in summary.rows:
             fails = ", ".join(f"{k} {v}" for k, v in r.failure_counts.items())
             print(
-                f"{r.combination}: {r.successes}/{r.runs} converged ({100 * r.success_rate:.0f} %, 95 % CI "
-                f"{100 * r.success_ci95_low:.0f}-{100 * r.success_ci95_high:.0f} %); final error median "
+                f"{r.combination}: {r.successes}/{r.runs} converged ({percent(r.success_rate)} %, 95 % CI "
+                f"{percent(r.success_ci95_low)}-{percent(r.success_ci95_high)} %); final error median "
                 f"{r.final_error_median_mm:.3f} mm, p90 {r.final_error_p90_mm:.3f} mm"
                 + (f"; failed: {fails}" if fails else "")
             )

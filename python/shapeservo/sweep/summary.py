@@ -23,7 +23,16 @@ from typing import Any
 
 from shapeservo._io import atomic_file, write_json
 
-__all__ = ["CombinationSummary", "Layout", "SweepSummary", "run_rows", "summarise", "wilson_interval", "write_runs_csv"]
+__all__ = [
+    "CombinationSummary",
+    "Layout",
+    "SweepSummary",
+    "percent",
+    "run_rows",
+    "summarise",
+    "wilson_interval",
+    "write_runs_csv",
+]
 
 _Z95 = 1.959963984540054  # the 97.5 % quantile of the standard normal distribution
 
@@ -124,8 +133,8 @@ class SweepSummary:
         for r in self.rows:
             fails = ", ".join(f"{k} {v}" for k, v in r.failure_counts.items()) or "-"
             lines.append(
-                f"| {r.combination} | {r.runs} | {r.distinct_paths} | {100 * r.success_rate:.0f} % | "
-                f"{100 * r.success_ci95_low:.0f}-{100 * r.success_ci95_high:.0f} % | "
+                f"| {r.combination} | {r.runs} | {r.distinct_paths} | {percent(r.success_rate)} % | "
+                f"{percent(r.success_ci95_low)}-{percent(r.success_ci95_high)} % | "
                 f"{_num(r.final_error_median_mm, 3)} / {_num(r.final_error_p90_mm, 3)} | "
                 f"{_num(r.iterations_median, 0)} | {_num(r.loop_ms_median, 2)} | {_num(r.cpu_s_median, 2)} | "
                 f"{_num(r.worker_rss_mb_max, 0)} | {fails} |"
@@ -150,6 +159,16 @@ class Layout:
 def _nan_for_null(row: Mapping[str, Any], floats: set[str]) -> dict[str, Any]:
     """A row of summary.json with its ``null`` numbers back as NaN (``json_clean`` wrote NaN as ``null``)."""
     return {k: math.nan if v is None and k in floats else v for k, v in row.items()}
+
+
+def percent(fraction: float) -> str:
+    """``fraction`` as a percentage without decimals, or with as many as it takes (up to 3) not to read
+    0 or 100 when it is neither: 1000 successes of 1000 have a Wilson interval of 99.6-100 %, not 100-100 %."""
+    for digits in range(4):
+        text = f"{100 * fraction:.{digits}f}"
+        if fraction in (0.0, 1.0) or float(text) not in (0.0, 100.0):
+            return text
+    return f"{100 * fraction:.3g}"
 
 
 def _num(x: float, digits: int) -> str:
