@@ -100,6 +100,56 @@ _HEAVY_CONSTRUCTOR = textwrap.dedent(
 )
 
 
+_LONG_REFINE = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from shapeservo import RefineParams, ShapeTracker, Template
+    from shapeservo import synthetic as syn
+    t = Template.grid(100, 100, 0.6, 0.6)
+    camera = syn.default_camera()
+    truth = syn.cylinder_bend(t.rest, 3.0)
+    pixels = camera.project(truth) + np.random.default_rng(0).normal(0.0, 1.0, (t.n, 2))
+    tracker = ShapeTracker(t, camera, refine=RefineParams(max_iters=1000, tolerance=1e-15))
+    tracker.reset(truth)
+    print("ready", flush=True)
+    try:  # about 0.3 s a step: minutes of Levenberg-Marquardt without the signal
+        tracker.track(pixels, np.arange(t.n), refine=True)
+    except KeyboardInterrupt:
+        kept = bool(np.array_equal(tracker.shape, truth))
+        print(f"interrupted kept={kept} at={time.monotonic()}", flush=True)
+        sys.exit(0)
+    print("finished", flush=True)
+    """
+)
+
+
+_REFINE_OUT_OF_MEMORY = textwrap.dedent(
+    """
+    import re, resource
+    import numpy as np
+    import shapeservo as ss
+    from shapeservo import synthetic as syn
+    t = ss.Template.grid(100, 100, 0.6, 0.6)
+    camera = syn.default_camera()
+    truth = syn.cylinder_bend(t.rest, 3.0)
+    tracker = ss.ShapeTracker(t, camera)
+    tracker.reset(truth)
+    pixels, ids = camera.project(truth), np.arange(t.n)
+    # 150 MB more address space than is in use: the refinement's sparse factor needs about 300 MB here
+    used = int(re.search(r"VmSize:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1)) * 1024
+    resource.setrlimit(resource.RLIMIT_AS, (used + 150 * 10**6, resource.RLIM_INFINITY))
+    try:
+        tracker.track(pixels, ids, refine=True)
+    except ss.OutOfMemoryError as e:
+        assert isinstance(e, MemoryError) and isinstance(e, ss.RunError)
+        print(f"out of memory kept={np.array_equal(tracker.shape, truth)}: {e}", flush=True)
+    resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+    print(f"then tracked={tracker.track(pixels, ids).converged}", flush=True)
+    """
+)
+
+
 def _sigint_after_ready(script: str, *args: str) -> tuple[str, float]:
     """Runs `script` in a child, sends SIGINT 0.5 s after it prints "ready"; returns (its next output, latency s)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -121,6 +171,42 @@ def test_ctrl_c_stops_a_long_track_with_keyboard_interrupt() -> None:
     out, latency = _sigint_after_ready(_LONG_TRACK)  # 10 million iterations would take hours
     assert out.startswith("interrupted kept=True"), out
     assert latency < 2.0, f"KeyboardInterrupt came {latency:.2f} s after SIGINT"  # generous: ~20 ms expected
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")
+def test_ctrl_c_stops_a_long_refinement_and_keeps_the_shape() -> None:
+    # The Levenberg-Marquardt loop asks the stop check before every step (~0.3 s at 10,000 particles);
+    # it asked none, so Ctrl-C came after the whole fit, and Algorithm 1's shape had been stored
+    out, latency = _sigint_after_ready(_LONG_REFINE)
+    assert out.startswith("interrupted kept=True"), out
+    assert latency < 2.0, f"KeyboardInterrupt came {latency:.2f} s after SIGINT"  # one step expected
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc/self/status")
+def test_a_refinement_without_memory_for_its_factor_raises_and_keeps_the_shape() -> None:
+    # An allocation that failed in the core aborted the process ("memory allocation of N bytes failed")
+    run = subprocess.run([sys.executable, "-c", _REFINE_OUT_OF_MEMORY], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    first, second = run.stdout.splitlines()
+    assert first.startswith("out of memory kept=True: refinement: the sparse Cholesky factor"), first
+    assert "nothing was changed" in first
+    assert second == "then tracked=True"
+
+
+def test_a_refinement_refused_after_tracking_leaves_the_tracker_as_it_was(sheet, camera) -> None:
+    # track(refine=True) ran Algorithm 1 and stored its shape before the refinement refused its input
+    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    tracker = ShapeTracker(sheet, camera)
+    tracker.initialize(camera.project(truth), np.arange(sheet.n))
+    before = tracker.shape.copy()
+    one_ray = np.tile([[100.0, 100.0]], (3, 1))
+    with pytest.raises(InputError, match="lie on one line of sight"):
+        tracker.track(one_ray, [5, 17, 63], refine=True)
+    assert np.array_equal(tracker.shape, before)
+    fresh = ShapeTracker(sheet, camera)
+    fresh.reset(before)
+    pixels, ids = camera.project(syn.cylinder_bend(sheet.rest, 4.0)), np.arange(sheet.n)
+    assert np.array_equal(tracker.track(pixels, ids).shape, fresh.track(pixels, ids).shape)
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT semantics are POSIX")

@@ -6,7 +6,8 @@
   diverged or lost the object, an arm cannot reach its target, a world blew up, a tracker is in use
   by another thread, a robot link that failed or sent a malformed message, a command refused by a
   safety check, a camera that stopped delivering frames, an output that could not be written (the disk
-  full, the file system read-only: :class:`OutputError`), or an internal error (a bug) in the Rust core.
+  full, the file system read-only: :class:`OutputError`), a call the machine has too little memory for
+  (:class:`OutOfMemoryError`, also a ``MemoryError``), or an internal error (a bug) in the Rust core.
 
 The Rust core's errors are mapped onto these classes by the binding
 (``pyo3::import_exception!``), so Python and Rust raise the same types. Catch
@@ -20,6 +21,7 @@ __all__ = [
     "IkError",
     "InputError",
     "InternalError",
+    "OutOfMemoryError",
     "OutputError",
     "RobotLinkError",
     "RunError",
@@ -84,6 +86,11 @@ class SafetyStopError(RunError):
 class OutputError(RunError):
     """An output could not be written: the disk or quota is full, the file system is read-only or failed.
     The output is left absent (atomic outputs); ``__cause__`` holds the ``OSError``."""
+
+
+class OutOfMemoryError(RunError, MemoryError):
+    """The Rust core could not allocate what a call needs (the refinement of a very large template: its
+    sparse factor grows like n^1.5); nothing was changed. Also a ``MemoryError``."""
 
 
 class CameraError(RunError):

@@ -4,8 +4,9 @@
 
 use thiserror::Error;
 
-/// Everything that can go wrong in the core. All variants but `Diverged` and
-/// `Interrupted` describe bad input: the core does not fail on valid input.
+/// Everything that can go wrong in the core. All variants but `Diverged`,
+/// `Interrupted` and `OutOfMemory` describe bad input: the core does not fail
+/// on valid input.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum Error {
     /// An array does not have the expected length.
@@ -133,6 +134,15 @@ pub enum Error {
         /// The largest count accepted.
         limit: u64,
     },
+    /// An allocation failed: the machine (or the process's limit) has too little
+    /// memory for the call (a refinement of a very large template).
+    #[error("{what}: out of memory{}; nothing was changed", megabytes(*.bytes))]
+    OutOfMemory {
+        /// What was being allocated.
+        what: &'static str,
+        /// The size asked for, where known (saturated at `u64::MAX`).
+        bytes: Option<u64>,
+    },
     /// Nothing constrains the shape.
     #[error("{0}")]
     Underdetermined(String),
@@ -152,6 +162,11 @@ pub enum Error {
         /// How many particles.
         particles: usize,
     },
+}
+
+/// " (N MB could not be allocated)" for a known size, nothing otherwise.
+fn megabytes(bytes: Option<u64>) -> String {
+    bytes.map_or_else(String::new, |b| format!(" ({:.1} MB could not be allocated)", b as f64 / 1e6))
 }
 
 /// A number as a person writes it: plain decimals for ordinary magnitudes,
@@ -189,4 +204,16 @@ pub(crate) fn check_ids(what: &'static str, ids: &[usize], n: usize) -> Result<(
         }
     }
     Ok(())
+}
+
+/// `len` copies of `value`, or [`Error::OutOfMemory`] naming `what` where the
+/// allocation fails (an aborting `vec!` would take the Python process down).
+pub(crate) fn try_filled<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| Error::OutOfMemory {
+        what,
+        bytes: Some((len as u64).saturating_mul(std::mem::size_of::<T>() as u64)),
+    })?;
+    v.resize(len, value);
+    Ok(v)
 }

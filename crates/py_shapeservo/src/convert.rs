@@ -16,6 +16,7 @@ use pyo3::prelude::*;
 
 pyo3::import_exception!(shapeservo.errors, InputError);
 pyo3::import_exception!(shapeservo.errors, InternalError);
+pyo3::import_exception!(shapeservo.errors, OutOfMemoryError);
 pyo3::import_exception!(shapeservo.errors, TrackingDivergedError);
 pyo3::import_exception!(shapeservo.errors, TrackerBusyError);
 
@@ -33,6 +34,7 @@ impl From<CoreError> for PyErr {
         match e.0 {
             Error::Diverged { .. } => TrackingDivergedError::new_err(e.0.to_string()),
             Error::Interrupted => pyo3::exceptions::PyKeyboardInterrupt::new_err(e.0.to_string()),
+            Error::OutOfMemory { .. } => OutOfMemoryError::new_err(e.0.to_string()),
             other => InputError::new_err(other.to_string()),
         }
     }
@@ -68,12 +70,24 @@ pub fn run_stoppable<T: Send>(py: Python<'_>, f: impl FnOnce(StopCheck<'_>) -> R
 /// How often a long call looks for pending signals.
 pub const SIGNAL_CHECK_EVERY: Duration = Duration::from_millis(20);
 
+/// Calls closer together than this read the clock on every 2nd, 4th, then 8th
+/// call only ([`SignalCheck::poll`]).
+const FAST_CALLS: Duration = Duration::from_millis(1);
+/// The most calls between two clock reads.
+const MAX_STRIDE: u32 = 8;
+
 /// The stop check of [`run_stoppable`]: cheap on most calls (a counter), a
-/// clock read on every 8th, a brief re-attach to Python at most every
-/// [`SIGNAL_CHECK_EVERY`], so that short calls never touch the interpreter.
+/// clock read on every call where calls are far apart (a Levenberg-Marquardt
+/// step) and on every 8th where they come fast (an iteration of Algorithm 1),
+/// a brief re-attach to Python at most every [`SIGNAL_CHECK_EVERY`], so that
+/// short calls never touch the interpreter.
 struct SignalCheck {
     start: Instant,
     calls: AtomicU32,
+    /// Calls per clock read: doubled (up to [`MAX_STRIDE`]) while the reads come
+    /// less than [`FAST_CALLS`] apart, back to 1 otherwise.
+    stride: AtomicU32,
+    last_read_ns: AtomicU64,
     next_check_ns: AtomicU64,
     raised: Mutex<Option<PyErr>>,
 }
@@ -84,16 +98,22 @@ impl SignalCheck {
         Self {
             start: Instant::now(),
             calls: AtomicU32::new(0),
+            stride: AtomicU32::new(1),
+            last_read_ns: AtomicU64::new(0),
             next_check_ns: AtomicU64::new(first),
             raised: Mutex::new(None),
         }
     }
 
     fn poll(&self) -> bool {
-        if self.calls.fetch_add(1, Ordering::Relaxed) % 8 != 7 {
+        let stride = self.stride.load(Ordering::Relaxed);
+        if !self.calls.fetch_add(1, Ordering::Relaxed).is_multiple_of(stride) {
             return false;
         }
         let now = self.start.elapsed().as_nanos() as u64;
+        let gap = now.saturating_sub(self.last_read_ns.swap(now, Ordering::Relaxed));
+        let fast = gap < FAST_CALLS.as_nanos() as u64;
+        self.stride.store(if fast { (stride * 2).min(MAX_STRIDE) } else { 1 }, Ordering::Relaxed);
         if now < self.next_check_ns.load(Ordering::Relaxed) {
             return false;
         }

@@ -2,7 +2,7 @@
 
 use numpy::{PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pbd_core::refine::{
-    infer_refined, refine_screened, refine_tracked, PixelScale, RefineOutcome, RefineParams, Refiner,
+    check_determined, infer_refined, refine_screened, refine_tracked, PixelScale, RefineOutcome, RefineParams, Refiner,
 };
 use pbd_core::tracker::StopCheck;
 use pbd_core::{FitQuality, KnownPoints, Observations, TrackOutcome, Tracker, TrackerParams};
@@ -94,23 +94,30 @@ impl TrackerCore {
         let this = &mut *this;
         let (tracker, slot, template, setup) = (&mut this.inner, &mut this.refiner, this.template.get(), this.refine);
         let out = run_stoppable(py, |stop| {
-            let out = if iterate {
-                tracker.track_with_stop(&obs, &known, stop)?
-            } else {
-                TrackOutcome { iterations: 0, residual_m: 0.0, converged: true, flipped: false }
-            };
-            let refined = if refine {
-                let refiner = refiner(slot, &template.inner, setup, stop)?;
-                Some(if screen {
-                    let kept = refiner.screened(&obs)?;
-                    refine_screened(tracker, refiner, &obs, &kept, &known)?
+            if !refine {
+                let out = if iterate {
+                    tracker.track_with_stop(&obs, &known, stop)?
                 } else {
-                    refine_tracked(tracker, refiner, &obs, &known)?
-                })
-            } else {
-                None
-            };
-            Ok((out, tracker.quality(&obs), refined))
+                    TrackOutcome { iterations: 0, residual_m: 0.0, converged: true, flipped: false }
+                };
+                return Ok((out, tracker.quality(&obs), None));
+            }
+            check_determined(&obs, &known)?; // before Algorithm 1 moves the stored shape
+            let refiner = refiner(slot, &template.inner, setup, stop)?;
+            keep_on_error(tracker, |tracker| {
+                let out = if iterate {
+                    tracker.track_with_stop(&obs, &known, stop)?
+                } else {
+                    TrackOutcome { iterations: 0, residual_m: 0.0, converged: true, flipped: false }
+                };
+                let refined = if screen {
+                    let kept = refiner.screened(&obs)?;
+                    refine_screened(tracker, refiner, &obs, &kept, &known, stop)?
+                } else {
+                    refine_tracked(tracker, refiner, &obs, &known, stop)?
+                };
+                Ok((out, tracker.quality(&obs), Some(refined)))
+            })
         })?;
         Ok(this.outcome(py, out))
     }
@@ -137,7 +144,8 @@ impl TrackerCore {
         let out = run_stoppable(py, |stop| {
             let (out, refined) = if refine {
                 let refiner = refiner(slot, &template.inner, setup, stop)?;
-                infer_refined(tracker, refiner, &obs, &known, &params, stop).map(|(out, r)| (out, Some(r)))?
+                keep_on_error(tracker, |tracker| infer_refined(tracker, refiner, &obs, &known, &params, stop))
+                    .map(|(out, r)| (out, Some(r)))?
             } else {
                 (tracker.infer_from_scratch_with_stop(&obs, &known, &params, stop)?, None)
             };
@@ -159,6 +167,18 @@ impl TrackerCore {
         let this = slf.try_borrow().map_err(|_| busy("tracker"))?;
         Ok(points_to_py(slf.py(), this.inner.shape()))
     }
+}
+
+/// `call` on `tracker`, with the stored shape put back when it fails: Algorithm 1
+/// stores its shape before the refinement that follows it can fail (interrupted,
+/// out of memory), and a call that raises must leave the tracker as it was.
+fn keep_on_error<T>(
+    tracker: &mut Tracker,
+    call: impl FnOnce(&mut Tracker) -> Result<T, pbd_core::Error>,
+) -> Result<T, pbd_core::Error> {
+    let before = tracker.shape().to_vec();
+    // `reset` refuses only a shape of another size or a non-finite one: not the tracker's own.
+    call(tracker).inspect_err(|_| drop(tracker.reset(&before)))
 }
 
 /// The tracker's refiner, built in `slot` on first use (stoppable).

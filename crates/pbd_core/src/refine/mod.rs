@@ -249,6 +249,20 @@ impl Refiner {
     /// holds the refined shape; otherwise it is left as it was and the
     /// outcome says why.
     pub fn refine(&mut self, shape: &mut [Vec3], obs: &Observations, known: &KnownPoints) -> Result<RefineOutcome> {
+        self.refine_with_stop(shape, obs, known, NEVER_STOP)
+    }
+
+    /// [`Self::refine`] that asks `stop` before every Levenberg-Marquardt step
+    /// and returns [`Error::Interrupted`] when it says yes (`shape` unchanged).
+    /// A step is one sparse factorisation: about 0.1 ms at 90 particles, 0.25 s
+    /// at 10,000.
+    pub fn refine_with_stop(
+        &mut self,
+        shape: &mut [Vec3],
+        obs: &Observations,
+        known: &KnownPoints,
+        stop: StopCheck<'_>,
+    ) -> Result<RefineOutcome> {
         if shape.len() != self.n {
             return Err(Error::ShapeMismatch { what: "shape", expected: self.n, got: shape.len() });
         }
@@ -260,8 +274,15 @@ impl Refiner {
             _ => Normal::new(self.n, &self.edges, &self.stencils, &known_ids)?,
         };
         let mut solver = Solver { normal, problem: Problem::new(self, obs, shape) };
-        let failure = solver.minimise(shape, self.params);
+        let failure = solver.minimise(shape, self.params, stop);
         let Solver { normal, problem } = solver;
+        let failure = match failure {
+            Ok(failure) => failure,
+            Err(error) => {
+                self.cache = Some((known_ids, normal));
+                return Err(error);
+            }
+        };
         let cost_after = problem.cost(shape);
         let residuals_px = problem.residuals_px(shape);
         let max_strain = problem.max_strain(shape);
@@ -280,7 +301,7 @@ impl Refiner {
 }
 
 /// Refuses fewer than 3 visible or known particles and particles all on one line of sight.
-fn check_determined(obs: &Observations, known: &KnownPoints) -> Result<()> {
+pub fn check_determined(obs: &Observations, known: &KnownPoints) -> Result<()> {
     let mut ids: Vec<usize> = obs.ids().iter().chain(known.ids()).copied().collect();
     ids.sort_unstable();
     ids.dedup();
@@ -321,7 +342,7 @@ pub fn infer_refined(
     let kept = refiner.screened(obs)?;
     let start = if kept.len() < obs.len() && check_determined(&kept, known).is_ok() { &kept } else { obs };
     let outcome = tracker.infer_from_scratch_with_stop(start, known, params, stop)?;
-    Ok((outcome, refine_screened(tracker, refiner, obs, &kept, known)?))
+    Ok((outcome, refine_screened(tracker, refiner, obs, &kept, known, stop)?))
 }
 
 /// Refines the tracker's stored shape with the matches `kept` of `obs` only
@@ -345,18 +366,19 @@ pub fn refine_screened(
     obs: &Observations,
     kept: &Observations,
     known: &KnownPoints,
+    stop: StopCheck<'_>,
 ) -> Result<RefineOutcome> {
     let flagged = obs.len() - kept.len();
     if flagged == 0 || check_determined(kept, known).is_err() {
-        return refine_tracked(tracker, refiner, obs, known);
+        return refine_tracked(tracker, refiner, obs, known, stop);
     }
-    let mut result = refine_tracked(tracker, refiner, kept, known)?;
+    let mut result = refine_tracked(tracker, refiner, kept, known, stop)?;
     if result.converged() {
         let shape = tracker.shape();
         result.residuals_px = Problem::new(refiner, obs, shape).residuals_px(shape);
     } else {
         let steps = result.iterations;
-        result = refine_tracked(tracker, refiner, obs, known)?;
+        result = refine_tracked(tracker, refiner, obs, known, stop)?;
         result.iterations += steps;
     }
     result.screened_out = flagged;
@@ -364,15 +386,17 @@ pub fn refine_screened(
 }
 
 /// Refines the tracker's stored shape (the result of its last call) and
-/// stores the refined shape when the refinement converged.
+/// stores the refined shape when the refinement converged (`stop`: see
+/// [`Refiner::refine_with_stop`]).
 pub fn refine_tracked(
     tracker: &mut Tracker,
     refiner: &mut Refiner,
     obs: &Observations,
     known: &KnownPoints,
+    stop: StopCheck<'_>,
 ) -> Result<RefineOutcome> {
     let mut shape = tracker.shape().to_vec();
-    let outcome = refiner.refine(&mut shape, obs, known)?;
+    let outcome = refiner.refine_with_stop(&mut shape, obs, known, stop)?;
     if outcome.converged() {
         tracker.reset(&shape)?;
     }

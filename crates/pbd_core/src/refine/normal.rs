@@ -5,13 +5,18 @@ use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
 };
 use faer::sparse::linalg::SupernodalThreshold;
-use faer::sparse::SymbolicSparseColMatRef;
+use faer::sparse::{FaerError, SymbolicSparseColMatRef};
 use faer::{Par, Side, Spec};
 use nalgebra::Matrix3;
 
 use super::stencil::Stencil;
-use crate::error::{Error, Result};
+use crate::error::{try_filled, Error, Result};
 use crate::template::Vec3;
+
+/// What [`Error::OutOfMemory`] names when a buffer of the refinement cannot be
+/// allocated: the factor and its workspace grow like n^1.5 (about 300 MB at
+/// 10,000 particles, several GB at 100,000).
+const MEMORY: &str = "refinement: the sparse Cholesky factor and its workspace";
 
 /// Which part of H a block is added to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -137,16 +142,19 @@ impl Normal {
             col_ptr,
             row_idx,
             edge_slot,
-            factor: vec![0.0; symbolic.len_val()],
+            factor: try_filled(symbolic.len_val(), 0.0, MEMORY)?,
             symbolic,
-            hessian: vec![0.0; nnz],
-            compressed: vec![0.0; nnz],
-            damped: vec![0.0; nnz],
+            hessian: try_filled(nnz, 0.0, MEMORY)?,
+            compressed: try_filled(nnz, 0.0, MEMORY)?,
+            damped: try_filled(nnz, 0.0, MEMORY)?,
             gradient: vec![0.0; dim],
             step: vec![0.0; dim],
             scaling: vec![0.0; dim],
             trial: vec![Vec3::zeros(); n],
-            stack: MemBuffer::new(scratch),
+            stack: MemBuffer::try_new(scratch).map_err(|_| Error::OutOfMemory {
+                what: MEMORY,
+                bytes: Some(scratch.unaligned_bytes_required() as u64),
+            })?,
         };
         normal.fill_prior_blocks(stencils, &above);
         Ok(normal)
@@ -305,7 +313,10 @@ fn symbolic_factor(pattern: SymbolicSparseColMatRef<'_, usize>) -> Result<Symbol
                 ..CholeskySymbolicParams::default()
             },
         )
-        .map_err(|e| Error::Underdetermined(format!("refinement: symbolic factorisation failed ({e:?})")))
+        .map_err(|e| match e {
+            FaerError::OutOfMemory => Error::OutOfMemory { what: MEMORY, bytes: None },
+            other => Error::Underdetermined(format!("refinement: symbolic factorisation failed ({other:?})")),
+        })
     };
     let amd = factor(SymmetricOrdering::Amd)?;
     // Upper triangle by columns: column j of the factor lies in rows first(j)..=j.

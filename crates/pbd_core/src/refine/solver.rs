@@ -9,7 +9,9 @@ use nalgebra::{Matrix2x3, Matrix3};
 use super::normal::{Normal, Part};
 use super::problem::Problem;
 use super::{NotConverged, RefineParams};
+use crate::error::{Error, Result};
 use crate::template::Vec3;
+use crate::tracker::StopCheck;
 
 /// λ beyond which no descent step exists in floating point.
 const MAX_DAMPING: f64 = 1e16;
@@ -45,10 +47,16 @@ pub(super) struct Solver<'a> {
 }
 
 impl Solver<'_> {
-    /// Minimises E from `shape`; `shape` is updated only on convergence.
-    pub(super) fn minimise(&mut self, shape: &mut [Vec3], params: RefineParams) -> Option<NotConverged> {
+    /// Minimises E from `shape`; `shape` is updated only on convergence. `stop`
+    /// is asked before every step ([`Error::Interrupted`], `shape` unchanged).
+    pub(super) fn minimise(
+        &mut self,
+        shape: &mut [Vec3],
+        params: RefineParams,
+        stop: StopCheck<'_>,
+    ) -> Result<Option<NotConverged>> {
         if !self.problem.cost_before.is_finite() {
-            return Some(NotConverged::BehindCamera);
+            return Ok(Some(NotConverged::BehindCamera));
         }
         let mut x = std::mem::take(&mut self.normal.trial);
         x.copy_from_slice(shape);
@@ -58,6 +66,10 @@ impl Solver<'_> {
         self.linearise(&x);
         let mut result = Some(NotConverged::IterationLimit);
         while self.problem.iterations < params.max_iters {
+            if stop() {
+                self.normal.trial = x;
+                return Err(Error::Interrupted);
+            }
             self.problem.iterations += 1;
             // H is indefinite where edges are compressed (see `linearise`): where it does
             // not factorise, the step is taken on its positive semi-definite part (the
@@ -127,7 +139,7 @@ impl Solver<'_> {
             shape.copy_from_slice(&x);
         }
         self.normal.trial = x;
-        result
+        Ok(result)
     }
 
     /// Fills H, g and the Marquardt scaling D at `x`.
