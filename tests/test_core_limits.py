@@ -53,25 +53,36 @@ def test_absurd_budgets_are_refused(sheet, camera, name: str, value: int) -> Non
         ShapeTracker(sheet, camera, **{name: value})
 
 
-_LONG_TRACK = textwrap.dedent(
+def _interrupted_call(setup: str, call: str, start: str) -> str:
+    """A child script: ``setup``, "ready", then ``call`` on ``tracker``; on Ctrl-C it prints whether the
+    tracker's shape is still ``start`` and when the interrupt came."""
+    body = f"""
+import sys, time
+import numpy as np
+from shapeservo import RefineParams, ShapeTracker, Template
+from shapeservo import synthetic as syn
+{textwrap.dedent(setup).strip()}
+print("ready", flush=True)
+try:
+    {call}
+except KeyboardInterrupt:
+    kept = bool(np.array_equal(tracker.shape, {start}))
+    print(f"interrupted kept={{kept}} at={{time.monotonic()}}", flush=True)
+    sys.exit(0)
+print("finished", flush=True)
+"""
+    return body
+
+
+_LONG_TRACK = _interrupted_call(  # 10 million iterations would take hours
     """
-    import sys, time
-    import numpy as np
-    from shapeservo import ShapeTracker, Template
-    from shapeservo import synthetic as syn
     t = Template.grid(60, 60, 0.6, 0.6)
     tracker = ShapeTracker(t, syn.default_camera(), max_iters=10_000_000, eps=0.0)
     start = syn.cylinder_bend(t.rest, 0.0)
     tracker.reset(start)
-    print("ready", flush=True)
-    try:
-        tracker.track(np.empty((0, 2)), np.empty(0, np.int64), known_ids=[0], known_points=[[0.0, 0.0, 0.4]])
-    except KeyboardInterrupt:
-        kept = bool(np.array_equal(tracker.shape, start))
-        print(f"interrupted kept={kept} at={time.monotonic()}", flush=True)
-        sys.exit(0)
-    print("finished", flush=True)
-    """
+    """,
+    "tracker.track(np.empty((0, 2)), np.empty(0, np.int64), known_ids=[0], known_points=[[0.0, 0.0, 0.4]])",
+    "start",
 )
 
 
@@ -100,27 +111,17 @@ _HEAVY_CONSTRUCTOR = textwrap.dedent(
 )
 
 
-_LONG_REFINE = textwrap.dedent(
+_LONG_REFINE = _interrupted_call(  # about 0.3 s a step: minutes of Levenberg-Marquardt without the signal
     """
-    import sys, time
-    import numpy as np
-    from shapeservo import RefineParams, ShapeTracker, Template
-    from shapeservo import synthetic as syn
     t = Template.grid(100, 100, 0.6, 0.6)
     camera = syn.default_camera()
     truth = syn.cylinder_bend(t.rest, 3.0)
     pixels = camera.project(truth) + np.random.default_rng(0).normal(0.0, 1.0, (t.n, 2))
     tracker = ShapeTracker(t, camera, refine=RefineParams(max_iters=1000, tolerance=1e-15))
     tracker.reset(truth)
-    print("ready", flush=True)
-    try:  # about 0.3 s a step: minutes of Levenberg-Marquardt without the signal
-        tracker.track(pixels, np.arange(t.n), refine=True)
-    except KeyboardInterrupt:
-        kept = bool(np.array_equal(tracker.shape, truth))
-        print(f"interrupted kept={kept} at={time.monotonic()}", flush=True)
-        sys.exit(0)
-    print("finished", flush=True)
-    """
+    """,
+    "tracker.track(pixels, np.arange(t.n), refine=True)",
+    "truth",
 )
 
 

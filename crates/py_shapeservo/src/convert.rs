@@ -2,9 +2,9 @@
 //! releases the GIL and maps errors.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Mutex, PoisonError};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nalgebra::{Isometry3, Matrix4};
 use numpy::{
@@ -70,50 +70,28 @@ pub fn run_stoppable<T: Send>(py: Python<'_>, f: impl FnOnce(StopCheck<'_>) -> R
 /// How often a long call looks for pending signals.
 pub const SIGNAL_CHECK_EVERY: Duration = Duration::from_millis(20);
 
-/// Calls closer together than this read the clock on every 2nd, 4th, then 8th
-/// call only ([`SignalCheck::poll`]).
-const FAST_CALLS: Duration = Duration::from_millis(1);
-/// The most calls between two clock reads.
-const MAX_STRIDE: u32 = 8;
-
-/// The stop check of [`run_stoppable`]: cheap on most calls (a counter), a
-/// clock read on every call where calls are far apart (a Levenberg-Marquardt
-/// step) and on every 8th where they come fast (an iteration of Algorithm 1),
-/// a brief re-attach to Python at most every [`SIGNAL_CHECK_EVERY`], so that
-/// short calls never touch the interpreter.
+/// The stop check of [`run_stoppable`]: a read of a coarse clock on every call
+/// (4 ns: an iteration of Algorithm 1 on 80 particles takes 1.5 µs) and a brief
+/// re-attach to Python at most every [`SIGNAL_CHECK_EVERY`], so that short
+/// calls never touch the interpreter. Every call reads the clock, so a caller
+/// whose steps are slow (a Levenberg-Marquardt step) is stopped at the next
+/// one; skipping calls by a counter (as this did) after a fast loop left the
+/// refinement that followed it seven steps, seconds, behind a Ctrl-C.
 struct SignalCheck {
-    start: Instant,
-    calls: AtomicU32,
-    /// Calls per clock read: doubled (up to [`MAX_STRIDE`]) while the reads come
-    /// less than [`FAST_CALLS`] apart, back to 1 otherwise.
-    stride: AtomicU32,
-    last_read_ns: AtomicU64,
     next_check_ns: AtomicU64,
     raised: Mutex<Option<PyErr>>,
 }
 
 impl SignalCheck {
     fn new() -> Self {
-        let first = SIGNAL_CHECK_EVERY.as_nanos() as u64;
         Self {
-            start: Instant::now(),
-            calls: AtomicU32::new(0),
-            stride: AtomicU32::new(1),
-            last_read_ns: AtomicU64::new(0),
-            next_check_ns: AtomicU64::new(first),
+            next_check_ns: AtomicU64::new(coarse_now_ns() + SIGNAL_CHECK_EVERY.as_nanos() as u64),
             raised: Mutex::new(None),
         }
     }
 
     fn poll(&self) -> bool {
-        let stride = self.stride.load(Ordering::Relaxed);
-        if !self.calls.fetch_add(1, Ordering::Relaxed).is_multiple_of(stride) {
-            return false;
-        }
-        let now = self.start.elapsed().as_nanos() as u64;
-        let gap = now.saturating_sub(self.last_read_ns.swap(now, Ordering::Relaxed));
-        let fast = gap < FAST_CALLS.as_nanos() as u64;
-        self.stride.store(if fast { (stride * 2).min(MAX_STRIDE) } else { 1 }, Ordering::Relaxed);
+        let now = coarse_now_ns();
         if now < self.next_check_ns.load(Ordering::Relaxed) {
             return false;
         }
@@ -128,6 +106,27 @@ impl SignalCheck {
             }
         }
     }
+}
+
+/// Monotonic nanoseconds from a clock that is cheap to read: Linux's
+/// `CLOCK_MONOTONIC_COARSE` (a few ns, one-tick resolution, a few ms), the
+/// standard monotonic clock elsewhere.
+#[cfg(target_os = "linux")]
+fn coarse_now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC_COARSE exists on every Linux since 2.6.32.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC_COARSE, &raw mut ts) };
+    debug_assert_eq!(rc, 0);
+    (ts.tv_sec as u64).wrapping_mul(1_000_000_000).wrapping_add(ts.tv_nsec as u64)
+}
+
+/// Monotonic nanoseconds (see the Linux version).
+#[cfg(not(target_os = "linux"))]
+fn coarse_now_ns() -> u64 {
+    use std::sync::OnceLock;
+    use std::time::Instant;
+    static START: OnceLock<Instant> = OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
 }
 
 /// A `TrackerBusyError` for an object already in use by another thread.
