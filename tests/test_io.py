@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import errno
 import json
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +124,22 @@ def test_atomic_file(tmp_path: Path) -> None:
         raise KeyError("killed")
     assert np.load(target)["a"].tolist() == [0, 1, 2]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shapes.npz"]
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_outputs_get_the_permissions_of_the_umask(tmp_path: Path, umask: int) -> None:
+    # mkstemp and mkdtemp make 0600 files and 0700 folders: outputs were unreadable to the group and others
+    old = os.umask(umask)
+    try:
+        with atomic_file(tmp_path / "t.npz") as t:
+            np.savez(t, a=np.arange(3))
+        with atomic_dir(tmp_path / "run") as d:
+            (d / "result.json").write_text("{}")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "t.npz").stat().st_mode) == 0o666 & ~umask
+    assert stat.S_IMODE((tmp_path / "run").stat().st_mode) == 0o777 & ~umask
+    assert stat.S_IMODE((tmp_path / "run" / "result.json").stat().st_mode) == 0o666 & ~umask
 
 
 def test_json_non_finite_as_null_and_names_untouched(tmp_path: Path) -> None:

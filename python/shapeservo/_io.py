@@ -109,6 +109,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False, outputs: Collection
     try:
         final.absolute().parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.absolute().parent))
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it 0700: the folder gets what mkdir would give
     except OSError as exc:
         raise InputError(f"cannot write {final}: {exc}") from exc
     try:
@@ -132,15 +133,33 @@ def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
         fd, name = tempfile.mkstemp(prefix=f".{final.stem}.tmp-", suffix=final.suffix, dir=final.absolute().parent)
     except OSError as exc:
         raise InputError(f"cannot write {final}: {exc}") from exc
-    os.close(fd)
     tmp = Path(name)
     try:
+        try:
+            os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes it 0600: the file gets what open() would give
+        finally:
+            os.close(fd)
         yield tmp
         os.replace(tmp, final)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)
         _raise_write_error(final, exc)
         raise
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the system says it (Linux), since setting it
+    to read it back races with other threads creating files."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _raise_write_error(final: Path, exc: BaseException | None) -> None:
