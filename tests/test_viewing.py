@@ -185,6 +185,44 @@ def test_a_video_whose_frames_were_lost_is_an_output_error(
     assert not video.exists() and not list(tmp_path.glob(".run.tmp-*"))
 
 
+@pytest.mark.parametrize("command", ["simulate", "track"])
+def test_an_interrupted_run_publishes_no_recording_or_video(
+    command: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, sheet, spec, camera, renderer
+) -> None:
+    """Ctrl-C in the third frame: the recording and the video go with the run's other outputs (none were
+    published: recorder.close renamed them into place while the interrupt unwound)."""
+    from shapeservo.viz.video import VideoRecorder
+
+    real = VideoRecorder.record
+
+    def record(self: VideoRecorder, frame: object) -> None:
+        if self._frames == 2:
+            raise KeyboardInterrupt
+        real(self, frame)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(VideoRecorder, "record", record)
+    rec, video = tmp_path / "out" / "run.rrd", tmp_path / "out" / "run.mp4"
+    if command == "simulate":
+        argv = ["simulate", "a4-sheet", "--iterations", "6", "--out", str(tmp_path / "out" / "run"), "-q"]
+        argv += ["--record", str(rec), "--video", str(video)]
+    else:
+        argv = [*_track_argv(tmp_path, sheet, spec, camera, renderer), "--record", str(rec), "--overlay", str(video)]
+    assert main(argv) == 130
+    assert list((tmp_path / "out").iterdir()) == [], "nothing published, no temporary left"
+
+
+def test_connect_to_no_viewer_is_refused_before_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as s:  # a port nothing listens at
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "o"
+    code = main(["simulate", "a4-sheet", "--out", str(out), "-q", "--connect", f"rerun+http://127.0.0.1:{port}/proxy"])
+    err = capsys.readouterr().err
+    assert code == 1 and err.count("\n") == 1, err
+    assert f"no Rerun viewer answers at 127.0.0.1:{port}" in err
+    assert not out.exists()
+
+
 def test_record_without_rerun_names_the_extra(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -225,11 +263,11 @@ def test_view_web_on_a_port_in_use_suggests_another(
     assert suggested > busy
 
 
-def test_track_overlay_and_recording_at_the_source_frame_rate(tmp_path: Path, sheet, spec, camera, renderer) -> None:
+def _track_argv(tmp_path: Path, sheet, spec, camera, renderer, frames: int = 12) -> list[str]:
+    """`shapeservo track` of a 20 fps video of the sheet bending, written in tmp_path (--out in tmp_path/out)."""
     from shapeservo import synthetic as syn
     from shapeservo.printable import save_marker_template
 
-    frames = 12
     video = tmp_path / "source.mp4"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"mp4v"), 20.0, camera.size)
     for k in np.linspace(0.0, 4.0, frames):
@@ -238,10 +276,15 @@ def test_track_overlay_and_recording_at_the_source_frame_rate(tmp_path: Path, sh
     writer.release()
     save_marker_template(tmp_path / "sheet.npz", sheet, spec)
     camera.save(tmp_path / "camera.yaml")
-    overlay, rrd = tmp_path / "overlay.mp4", tmp_path / "track.rrd"
     args = ["--template", str(tmp_path / "sheet.npz"), "--camera", str(tmp_path / "camera.yaml")]
-    args += ["--out", str(tmp_path / "shapes.npz"), "--overlay", str(overlay), "--record", str(rrd), "-q"]
-    assert main(["track", str(video), *args]) == 0
+    return ["track", str(video), *args, "--out", str(tmp_path / "out" / "shapes.npz"), "-q"]
+
+
+def test_track_overlay_and_recording_at_the_source_frame_rate(tmp_path: Path, sheet, spec, camera, renderer) -> None:
+    frames = 12
+    overlay, rrd = tmp_path / "overlay.mp4", tmp_path / "track.rrd"
+    argv = _track_argv(tmp_path, sheet, spec, camera, renderer, frames)
+    assert main([*argv, "--overlay", str(overlay), "--record", str(rrd)]) == 0
     cap = cv2.VideoCapture(str(overlay))
     assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(20.0)  # the source's rate, not a fixed 30
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == frames

@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.errors import InputError
     from shapeservo.servo import simulate
     from shapeservo.sim.outputs import RUN_FILES
+    from shapeservo.viz.records import publishing
 
     if args.seed is not None and args.seed < 0:
         raise InputError(f"--seed {args.seed} must be an integer >= 0")
@@ -115,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out is not None else Path("runs") / f"{scenario.name}{mode}{sets}-seed{seed}"
     check_output(out, overwrite=args.overwrite, outputs=RUN_FILES)
     recorder = recorder_from_args(args, fps=recording_fps(args))  # --record / --video checked before the run too
-    try:
+    with publishing(recorder):  # written with the run's folder, or not at all
         result = simulate(
             scenario,
             seed=args.seed,
@@ -127,8 +128,6 @@ def run(args: argparse.Namespace) -> int:
             detection_jitter_px=args.detection_jitter,
             recorder=recorder,
         )
-    finally:
-        recorder.close()
     label = f" ({combo.label})" if combo.assignments else ""
     print(
         f"{result.scenario}{label} seed {result.seed}: {'converged' if result.converged else 'NOT converged'} after "

@@ -77,10 +77,11 @@ def run(args: argparse.Namespace) -> int:
         if camera.size is None and (args.overlay or args.record):
             raise InputError(f"camera file {args.camera} has no image size; --overlay and --record need it")
         print(f"tracking {args.source}; writes {' and '.join(outputs)} when the run ends")  # once it opened
+        from shapeservo.viz.records import publishing
         from shapeservo.viz.scene import scene_for_tracking
 
         recorder.start(scene_for_tracking(template, camera, fps=fps, image_size=camera.size or (0, 0)))
-        stack.callback(recorder.close)
+        stack.enter_context(publishing(recorder))  # written with --out, or not at all
         result = track_frames(
             frames,
             template,

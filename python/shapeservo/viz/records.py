@@ -7,7 +7,8 @@ over what it already has; the recorders place the camera in the world with
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from shapeservo._validate import FloatArray, IntArray
 
-__all__ = ["ArmView", "Frame", "NullRecorder", "Recorder", "Scene", "TeeRecorder"]
+__all__ = ["ArmView", "Frame", "NullRecorder", "Recorder", "Scene", "TeeRecorder", "publishing"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,25 @@ class NullRecorder:
     def close(self) -> None:
         pass
 
+    def discard(self) -> None:
+        pass
+
+
+@contextmanager
+def publishing(recorder: Recorder) -> Iterator[Recorder]:
+    """Ends ``recorder`` with the block: :meth:`close` (the file renamed into place) when the block ends
+    normally, ``discard()`` (nothing written; a recorder without it is closed) when an exception or
+    Ctrl-C ends it, so that a command's recording or video is published with its other outputs or
+    not at all."""
+    try:
+        yield recorder
+    except BaseException:
+        discard = getattr(recorder, "discard", None)
+        with suppress(Exception):  # the exception that ended the block is the one to report
+            discard() if discard is not None else recorder.close()
+        raise
+    recorder.close()
+
 
 class TeeRecorder:
     """Hands every call on to several recorders (a recording and a video of the same run)."""
@@ -123,3 +143,8 @@ class TeeRecorder:
                 errors.append(exc)
         if errors:
             raise errors[0]
+
+    def discard(self) -> None:
+        for r in self._recorders:
+            discard = getattr(r, "discard", None)
+            discard() if discard is not None else r.close()

@@ -38,6 +38,34 @@ def import_rerun() -> Any:
     return rerun
 
 
+#: How long :func:`_check_viewer` waits for the viewer's port to accept a connection.
+VIEWER_PROBE_S = 2.0
+
+
+def _check_viewer(url: str) -> None:
+    """Refuses, before the run, a viewer URL nothing listens at: Rerun's stream retries an unreachable
+    viewer in the background and fails only when the recording is closed, after the run."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(str(url))
+        host, port = parts.hostname, parts.port
+    except ValueError as exc:
+        raise InputError(f"--connect {url}: not a URL ({exc})") from None
+    if not parts.scheme.startswith("rerun") or host is None:
+        raise InputError(f"--connect {url}: expected a Rerun URL such as rerun+http://127.0.0.1:9876/proxy")
+    port = 9876 if port is None else port  # the viewer's default gRPC port
+    try:
+        socket.create_connection((host, port), timeout=VIEWER_PROBE_S).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise RunError(
+            f"--connect {url}: no Rerun viewer answers at {host}:{port} ({reason}); start one "
+            "(shapeservo view --help) or record with --record FILE.rrd"
+        ) from None
+
+
 class RerunRecorder:
     """Records to ``path`` (.rrd), or streams to a spawned viewer (``spawn``) or one at ``connect`` (a URL).
 
@@ -69,6 +97,8 @@ class RerunRecorder:
                 raise RunError(
                     f"{exc}; record with --record FILE.rrd and open it with shapeservo view FILE.rrd --web"
                 ) from exc
+        if connect is not None:
+            _check_viewer(connect)
         self._path = None if path is None else check_output(path, overwrite=overwrite, kind="file")
         self._spawn, self._connect, self._flush_s = spawn, connect, flush_s
         self._tmp: Path | None = None
@@ -139,12 +169,29 @@ class RerunRecorder:
         if self._rec is None:
             return
         self.flush()
-        self._rec.flush()
+        try:
+            self._rec.flush()
+        except RuntimeError as exc:  # a stream whose viewer went away (a file sink raises nothing)
+            self._rec = None
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise RunError(f"cannot send the recording to the Rerun viewer at {self._target()}: {first}") from exc
         self._rec.disconnect()
         self._rec = None
         if self._tmp is not None and self._path is not None:
             self._check_written(self._tmp, self._path)
             os.replace(self._tmp, self._path)
+
+    def discard(self) -> None:
+        """Ends the recording without writing its file (the run failed or was interrupted); a stream to
+        a viewer is only disconnected (the viewer keeps what it was sent)."""
+        rec, self._rec = self._rec, None
+        if rec is not None:
+            rec.disconnect()
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+
+    def _target(self) -> str:
+        return str(self._connect) if self._connect is not None else "the spawned viewer"
 
     @staticmethod
     def _check_written(tmp: Path, path: Path) -> None:

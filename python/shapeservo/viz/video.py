@@ -117,6 +117,13 @@ class VideoRecorder:
                 )
         os.replace(self._tmp, self._path)
 
+    def discard(self) -> None:
+        """Ends the video without writing it (the run it records failed or was interrupted)."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        self._tmp.unlink(missing_ok=True)
+
     # ------------------------------------------------------------------ panels
 
     def _camera_panel(self, frame: Frame) -> np.ndarray:
