@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
+from shapeservo import ShapeTracker
 from shapeservo import synthetic as syn
 from shapeservo.cli import main
-from shapeservo.errors import ShapeServoError
-from shapeservo.perception import ArucoMatcher, KltMatcher, open_source, template_from_photo, track_frames
+from shapeservo.errors import InputError, ShapeServoError
+from shapeservo.perception import (
+    ArucoMatcher,
+    KltMatcher,
+    MatchResult,
+    open_source,
+    template_from_photo,
+    track_frames,
+)
 from shapeservo.printable import MarkerSpec, marker_bits, save_marker_template
 
 FRAMES = 100
@@ -150,16 +160,55 @@ def test_bad_frames_are_flagged_not_fatal(tmp_path, sheet, spec, camera, sequenc
         ("e", images[1]),
     ]
     run = track_frames(iter(frames), sheet, camera, ArucoMatcher(spec))
-    assert run.ok.tolist() == [True, False, True, False, True]
-    assert run.flags[1] and run.flags[2] and run.flags[3] and not run.flags[0]
+    # c: no marker, so nothing holds the shape: lost (it was "tracked", the previous shape kept as ok)
+    assert run.ok.tolist() == [True, False, False, False, True]
+    assert run.lost.tolist() == [False, False, True, False, False]
+    assert run.flags[1] and run.flags[3] and not run.flags[0]
+    assert "tracking lost: 0 matches and no known particle" in run.flags[2]
     assert run.n_seen[2] == 0
+    assert np.array_equal(run.shapes[2], run.shapes[0]) and np.isnan(run.reprojection_rms_px[1])
     out = run.save(tmp_path / "run.npz")
     with np.load(out) as saved:
         assert saved["ok"].tolist() == run.ok.tolist() and list(saved["names"]) == list("abcde")
+        assert saved["lost"].tolist() == run.lost.tolist()
     with pytest.raises(ShapeServoError, match="pass --overwrite"):  # nothing overwritten unasked
         run.save(out)
     run.save(out, overwrite=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.npz"]  # no temporary left behind
+
+
+def test_a_frame_whose_matches_the_shape_cannot_explain_is_lost_and_the_next_starts_again(
+    sheet, spec, camera, sequence
+) -> None:
+    # `track` wrote such frames as tracked ("0 flagged"): its loop never looked at TrackResult.lost
+    _, images = sequence
+    aruco = ArucoMatcher(spec)
+
+    class Swapped:  # frame 2: the matches' pixels shuffled (wrong ids)
+        calls = 0
+
+        def match(self, gray: np.ndarray) -> MatchResult:
+            m = aruco.match(gray)
+            self.calls += 1
+            if self.calls != 3:
+                return m
+            return replace(m, pixels=np.random.default_rng(0).permutation(m.pixels))
+
+    run = track_frames(iter(enumerate(images[:5])), sheet, camera, Swapped())  # type: ignore[arg-type]
+    assert run.ok.tolist() == [True, True, False, True, True]
+    assert run.lost.tolist() == [False, False, True, False, False]
+    assert run.flags[2].startswith("tracking lost: ") and "px > 40 px" in run.flags[2], run.flags[2]
+    assert run.reprojection_rms_px[2] > 40.0 and np.nanmax(np.delete(run.reprojection_rms_px, 2)) < 5.0
+    assert np.array_equal(run.shapes[2], run.shapes[1]), "a lost frame holds the previous shape"
+
+
+def test_known_points_behind_the_camera_are_refused(sheet, camera) -> None:
+    tracker = ShapeTracker(sheet, camera)
+    truth = syn.cylinder_bend(sheet.rest, 3.0)
+    with pytest.raises(InputError, match=r"known_points: particle 5 is at or behind the camera \(z = -0\.5"):
+        tracker.initialize(
+            camera.project(truth), np.arange(sheet.n), known_ids=[0, 5], known_points=[truth[0], [0, 0, -0.5]]
+        )
 
 
 def test_bad_sources_raise(tmp_path):

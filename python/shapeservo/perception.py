@@ -25,6 +25,7 @@ from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, fl
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, TrackingDivergedError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
+from shapeservo.quality import loss_reason
 from shapeservo.template import Template
 
 if TYPE_CHECKING:
@@ -553,7 +554,13 @@ def _video_frames(
 
 @dataclass
 class TrackRun:
-    """Per-frame output of :func:`track_frames` (F frames, n particles)."""
+    """Per-frame output of :func:`track_frames` (F frames, n particles).
+
+    ``ok``: the frame was tracked and its shape explains its matches; ``lost``: the frame was tracked
+    but the tracker declared it lost (:attr:`shapeservo.TrackResult.lost`; its reason is in ``flags``),
+    so it holds the previous shape and the next frame starts from scratch; ``reprojection_rms_px``: the
+    fit's reprojection error (NaN where nothing was tracked).
+    """
 
     shapes: FloatArray
     n_seen: IntArray
@@ -562,6 +569,8 @@ class TrackRun:
     names: list[str]
     residual: FloatArray
     iterations: IntArray
+    lost: BoolArray
+    reprojection_rms_px: FloatArray
 
     def save(self, path: str | PathLike[str], *, overwrite: bool = False) -> Path:
         """Writes the run as NPZ to ``path``, atomically; an existing file is an InputError unless
@@ -582,6 +591,8 @@ class TrackRun:
                 names=np.asarray(self.names, dtype=str),
                 residual=self.residual,
                 iterations=self.iterations,
+                lost=self.lost,
+                reprojection_rms_px=self.reprojection_rms_px,
             )
 
 
@@ -617,7 +628,9 @@ def track_frames(
     and renamed into place when closed), a Rerun recorder a recording.
 
     A frame that is unreadable, empty or has no usable match is logged,
-    flagged and given the previous shape (NaN before the first tracked frame).
+    flagged and given the previous shape (NaN before the first tracked frame). So is a frame the
+    tracker declares lost (its shape does not explain the matches, or is behind the camera: see
+    :mod:`shapeservo.quality`); the frame after it starts from scratch, as the servo loop does.
     """
     from shapeservo.tracker import ShapeTracker
 
@@ -630,14 +643,17 @@ def track_frames(
     names: list[str] = []
     residual: list[float] = []
     iters: list[int] = []
-    current: np.ndarray | None = None
+    lost: list[bool] = []
+    reprojection: list[float] = []
+    current: np.ndarray | None = None  # the last shape that explained its matches
+    restart = True  # the next frame starts from scratch (the first, or the one after a lost frame)
     it = frames
     if progress:
         from tqdm import tqdm
 
         it = tqdm(frames, total=total, unit="frame", desc="tracking")
     for name, frame in it:
-        flag, match, res = "", None, None
+        flag, match, res, frame_lost = "", None, None, False
         if known_points is not None and known_points.ndim == 3 and len(shapes) >= len(known_points):
             raise InputError(f"known_points has {len(known_points)} frames; the source has more")
         try:
@@ -655,19 +671,27 @@ def track_frames(
                 if known_points is None
                 else (known_points[len(shapes)] if known_points.ndim == 3 else known_points)
             )
-            if current is None:
+            if restart:
                 if match.n_seen + (0 if kid is None else len(kid)) < 3:
                     raise InputError(f"{match.n_seen} particles seen; the first shape needs 3")
                 r = tracker.initialize_result(match.pixels, match.ids, known_ids=kid, known_points=kpt, refine=False)
             else:
                 r = tracker.track(match.pixels, match.ids, known_ids=kid, known_points=kpt)
-            current, res = r.shape.copy(), r
+            res, frame_lost, restart = r, r.lost, r.lost
+            if frame_lost:
+                reason = loss_reason(r.quality, tracker.loss)
+                flag = f"{flag}; tracking lost: {reason}" if flag else f"tracking lost: {reason}"
+                log.warning("frame %s: tracking lost: %s", name, reason)
+            else:
+                current = r.shape.copy()
         except (InputError, TrackingDivergedError, cv2.error) as exc:
             flag = f"{flag}; {exc}" if flag else str(exc)
             log.warning("frame %s: %s", name, exc)
         shapes.append(current if current is not None else np.full((template.n, 3), np.nan))
         n_seen.append(0 if match is None else match.n_seen)
-        oks.append(res is not None)
+        oks.append(res is not None and not frame_lost)
+        lost.append(frame_lost)
+        reprojection.append(np.nan if res is None else res.quality.reprojection_rms_px)
         flags.append(flag)
         names.append(str(name))
         residual.append(np.nan if res is None else res.residual)
@@ -679,5 +703,13 @@ def track_frames(
     if not shapes:
         raise InputError("the source gave no frame")
     return TrackRun(
-        np.stack(shapes), np.asarray(n_seen), np.asarray(oks), flags, names, np.asarray(residual), np.asarray(iters)
+        np.stack(shapes),
+        np.asarray(n_seen),
+        np.asarray(oks),
+        flags,
+        names,
+        np.asarray(residual),
+        np.asarray(iters),
+        np.asarray(lost),
+        np.asarray(reprojection),
     )

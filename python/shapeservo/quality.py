@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from shapeservo._validate import integer, real
 from shapeservo.camera import Camera
 
-__all__ = ["FitQuality", "LossThresholds", "is_lost"]
+__all__ = ["FitQuality", "LossThresholds", "is_lost", "loss_reason"]
 
 
 @dataclass(frozen=True)
@@ -80,9 +80,18 @@ class LossThresholds:
 
 def is_lost(quality: FitQuality, thresholds: LossThresholds) -> bool:
     """The ``lost`` verdict of a fit (any of the conditions of the module docs)."""
-    return (
-        quality.behind_camera > 0
-        or quality.reprojection_rms_px > thresholds.reprojection_rms_px
-        or quality.strain_rms > thresholds.strain_rms
-        or (quality.known == 0 and quality.matches < thresholds.min_matches)
-    )
+    return loss_reason(quality, thresholds) is not None
+
+
+def loss_reason(quality: FitQuality, thresholds: LossThresholds) -> str | None:
+    """Why a fit is lost, in words (every condition that holds, ``"; "``-joined), or None when it is not."""
+    reasons = []
+    if quality.behind_camera > 0:
+        reasons.append(f"{quality.behind_camera} particles at or behind the camera")
+    if quality.reprojection_rms_px > thresholds.reprojection_rms_px:
+        reasons.append(f"reprojection RMS {quality.reprojection_rms_px:.3g} px > {thresholds.reprojection_rms_px:g} px")
+    if quality.strain_rms > thresholds.strain_rms:
+        reasons.append(f"edge-length error RMS {100 * quality.strain_rms:.3g} % > {100 * thresholds.strain_rms:g} %")
+    if quality.known == 0 and quality.matches < thresholds.min_matches:
+        reasons.append(f"{quality.matches} matches and no known particle (< {thresholds.min_matches})")
+    return "; ".join(reasons) or None

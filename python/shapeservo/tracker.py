@@ -353,6 +353,13 @@ class ShapeTracker:
         kpt = points("known_points", np.empty((0, 3)) if known_points is None else known_points)
         if len(kid) != len(kpt):
             raise InputError(f"known_ids and known_points differ in length: {len(kid)} ids, {len(kpt)} points")
+        behind = np.flatnonzero(kpt[:, 2] <= 0.0)
+        if behind.size:
+            i = int(behind[0])
+            raise InputError(
+                f"known_points: particle {int(kid[i])} is at or behind the camera (z = {kpt[i, 2]:.4g} m; "
+                "known points are in the camera frame, z along the optical axis)"
+            )
         rays = self.camera.homogeneous(px) if len(px) else np.empty((0, 3))  # the core normalises
         return vis, rays, kid, kpt
 

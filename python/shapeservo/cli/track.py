@@ -119,9 +119,10 @@ def _summary(result: TrackRun) -> None:
     """Prints the frame counts; a run where no frame was tracked is a RunError (nothing is written)."""
     import numpy as np
 
-    bad = int((~result.ok).sum())
+    bad, lost = int((~result.ok).sum()), int(result.lost.sum())
     print(
-        f"{len(result.ok)} frames, {bad} flagged without a tracked shape; particles seen per frame: "
+        f"{len(result.ok)} frames, {bad} flagged without a tracked shape ({lost} of them lost by the tracker: "
+        f"the shape did not explain the matches); particles seen per frame: "
         f"median {int(np.median(result.n_seen))}, min {int(result.n_seen.min())}"
     )
     if not result.ok.any():
