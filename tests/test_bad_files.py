@@ -289,6 +289,71 @@ def test_make_template_refuses_to_overwrite_before_rendering(
     assert Template.load(tmp_path / "s.npz").n == 12
 
 
+@pytest.mark.parametrize("out", ["", ".", "./", "..", "sub/.", "sub/"])
+def test_make_template_refuses_an_out_that_names_a_folder(
+    tmp_path: Path, out: str, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # '' and '.' raised a bare ValueError (a traceback); '..' wrote hidden '...npz' files, 'sub/.' wrote sub.npz
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    argv = ["make-template", "--rows", "3", "--cols", "3", "--width", ".1", "--height", ".1", "--out", out]
+    code, err = _cli(argv, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "names a folder, not a file" in err, err
+    assert [p.name for p in tmp_path.iterdir()] == ["sub"] and not any((tmp_path / "sub").iterdir())
+
+
+def test_make_template_keeps_every_dot_of_the_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["make-template", "--rows", "3", "--cols", "3", "--width", ".1", "--height", ".1", "--dpi", "50"]
+    assert _cli([*argv, "--out", str(tmp_path / "v1.2.3")], capsys)[0] == 0  # wrote v1.2.npz, ... (".3" lost)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"v1.2.3.{ext}" for ext in ("json", "npz", "pdf", "png")]
+
+
+def _huge_png(path: Path) -> Path:
+    """A 1 x 1 PNG whose header claims 100,000 x 100,000 pixels (CRC fixed): OpenCV's imread raises on it."""
+    import struct
+    import zlib
+
+    import cv2
+
+    ok, encoded = cv2.imencode(".png", np.zeros((1, 1), np.uint8))
+    assert ok
+    data = bytearray(encoded.tobytes())
+    data[16:24] = struct.pack(">II", 100_000, 100_000)
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_an_image_beyond_opencvs_pixel_limit_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    # cv2.imread raised cv2.error (a traceback) from calibrate, track and calibrate-handeye
+    huge = _huge_png(tmp_path / "huge.png")
+    code, err = _cli(["calibrate", str(huge), "--out", str(tmp_path / "cam.yaml")], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"cannot read image {huge}: it claims more pixels than OpenCV decodes" in err
+    folder, template, camera = _track_inputs(tmp_path, 3)
+    _huge_png(folder / "f1.png")
+    argv = ["track", str(folder), "--template", str(template), "--camera", str(camera), "-q"]
+    code, err = _cli([*argv, "--out", str(tmp_path / "s.npz")], capsys)  # a frame of a folder: flagged
+    assert code == 1 and "no frame of the 3 was tracked" in err, err  # the frames are blank
+    assert "f1.png: it claims more pixels than OpenCV decodes" in caplog.text
+
+
+def test_handeye_names_an_unreadable_image_instead_of_dropping_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # an unreadable view was dropped unnamed: "base_from_ee must be 2 finite 4x4 matrices, got (3, 4, 4)"
+    folder, _, camera = _track_inputs(tmp_path, 3)
+    (folder / "f1.png").write_bytes(b"not a png")
+    poses = tmp_path / "poses.json"
+    poses.write_text(json.dumps({"base_from_ee": [np.eye(4).tolist()] * 3}))
+    argv = ["calibrate-handeye", str(folder), "--poses", str(poses), "--camera", str(camera)]
+    code, err = _cli([*argv, "--out", str(tmp_path / "he.json")], capsys)
+    assert code == 2 and err.strip().endswith(f"cannot read 1 of the 3 images in {folder}: f1.png"), err
+    assert not (tmp_path / "he.json").exists()
+
+
 def _track_inputs(tmp_path: Path, frames: int) -> tuple[Path, Path, Path]:
     import cv2
 

@@ -219,7 +219,7 @@ def calibrate(
     which raised the tracking error with that camera file from 0.5 to 1.4 mm). Free it only for wide-angle
     lenses and views that fill the image corners.
     """
-    from shapeservo.perception import as_gray
+    from shapeservo.perception import as_gray, read_gray
 
     names = (
         list(names)
@@ -233,9 +233,7 @@ def calibrate(
         if isinstance(item, (str, Path)):
             if not Path(item).is_file():  # before OpenCV, which would also log a warning of its own
                 raise InputError(f"cannot read image {item}: it does not exist or is not a file")
-            img = cv2.imread(str(item), cv2.IMREAD_GRAYSCALE)
-            if img is None:
-                raise InputError(f"cannot read image {item}")
+            img = read_gray(item)
         else:
             img = item
         gray = as_gray(img)

@@ -61,6 +61,30 @@ class MatchResult:
         return len(self.ids) == 0
 
 
+def read_gray(path: str | Path) -> UInt8Array:
+    """The image file ``path`` as 8-bit grayscale; an :class:`InputError` naming the file where OpenCV
+    cannot read it (not an image, truncated, or more pixels than OpenCV decodes: ``CV_IO_MAX_IMAGE_PIXELS``,
+    2^30 by default, which it raises as ``cv2.error`` from inside ``imread``)."""
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as exc:
+        assertion = "CV_IO_MAX_IMAGE_PIXELS" in str(exc)
+        reason = "it claims more pixels than OpenCV decodes (CV_IO_MAX_IMAGE_PIXELS)" if assertion else exc.err
+        raise InputError(f"cannot read image {path}: {reason}") from None
+    if img is None:
+        raise InputError(f"cannot read image {path}: not an image OpenCV can decode, or truncated")
+    return np.asarray(img, dtype=np.uint8)  # IMREAD_GRAYSCALE gives 8 bits: no copy
+
+
+def _read_or_none(path: Path) -> UInt8Array | None:
+    """:func:`read_gray` for a frame of a folder: an unreadable one is logged and given as None (flagged)."""
+    try:
+        return read_gray(path)
+    except InputError as exc:
+        log.warning("%s", exc)
+        return None
+
+
 def as_gray(image: ArrayLike) -> UInt8Array:
     """A 2D uint8 image from a gray (H, W) or (H, W, 1), BGR (H, W, 3) or BGRA (H, W, 4) array.
 
@@ -502,14 +526,11 @@ def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in _IMAGE_EXT)
         if not files:
             raise InputError(f"folder {path} holds no images ({', '.join(sorted(_IMAGE_EXT))})")
-        return ((p.name, cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)) for p in files)
+        return ((p.name, _read_or_none(p)) for p in files)
     if not path.exists():
         raise InputError(f"source {path} does not exist")
     if path.suffix.lower() in _IMAGE_EXT:
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            raise InputError(f"cannot read image {path}")
-        return iter([(path.name, img)])
+        return iter([(path.name, read_gray(path))])
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"cannot open video {path} (not a video file, or no codec)")

@@ -13,6 +13,7 @@ image columns follow the template's x axis and rows its y axis.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -278,11 +279,19 @@ def make_template(
     if r * c > MAX_MARKERS:
         raise InputError(f"rows x cols = {r} x {c} = {r * c} markers: at most {MAX_MARKERS} (the largest dictionary)")
     ppm = real("dpi", dpi, 0.0, MAX_DPI, lo_open=True) / INCH
-    base = Path(out)
+    text = os.fspath(out)
+    last = text.replace(os.sep, "/").rsplit("/", 1)[-1]
+    if last in ("", ".", ".."):
+        raise InputError(
+            f"out = {text!r} names a folder, not a file: give NAME or a path ending in NAME "
+            "(NAME.npz, NAME.json, NAME.png and NAME.pdf are written)"
+        )
+    base = Path(text)
     if base.suffix in (".npz", ".json", ".png", ".pdf"):
         base = base.with_suffix("")
-    paths = {"template": base.with_suffix(".npz"), "markers": base.with_suffix(".json")}
-    paths |= {"png": base.with_suffix(".png"), "pdf": base.with_suffix(".pdf")}
+    # NAME plus each suffix: with_suffix would replace a dot of the name (v1.2.3 -> v1.2.npz)
+    suffixes = {"template": "npz", "markers": "json", "png": "png", "pdf": "pdf"}
+    paths = {key: base.with_name(f"{base.name}.{ext}") for key, ext in suffixes.items()}
     for p in paths.values():
         check_output(p, overwrite=overwrite, kind="file")
     template = Template.grid(r, c, width, height, bending=bending)

@@ -84,8 +84,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"images = {args.images!r} must be a folder of board images")
     camera = load_camera(args.camera)
     board = Board(args.board, args.cols, args.rows, args.square, marker, dictionary)
-    images = [(name, img) for name, img in open_source(args.images) if img is not None]
-    gray = [(n, img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)) for n, img in images]
+    images = list(open_source(args.images))
+    unreadable = [name for name, img in images if img is None]
+    if unreadable:  # each image has its pose: one dropped would pair every later image with the wrong one
+        shown = ", ".join(unreadable[:5]) + (f" and {len(unreadable) - 5} more" if len(unreadable) > 5 else "")
+        raise InputError(f"cannot read {len(unreadable)} of the {len(images)} images in {args.images}: {shown}")
+    gray = [
+        (n, img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)) for n, img in images if img is not None
+    ]
     poses = _poses(args.poses, args.robot, len(gray))
     he, dropped = calibrate_handeye(gray, poses, board, camera, mode=args.mode, method=args.method)
     for name in dropped:
