@@ -8,6 +8,7 @@ repeatability); the images get Gaussian noise of 2 gray levels. Seeds 120-121 we
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -123,3 +124,68 @@ def test_cli_with_joint_vectors_uses_the_arms_forward_kinematics(tmp_path: Path)
     assert main(["calibrate-handeye", str(tmp_path / "views"), *args, "--out", str(tmp_path / "he.json")]) == 0
     pos_mm, rot_deg = errors(load_handeye(tmp_path / "he.json", mode="eye-to-hand"), base_from_camera)
     assert pos_mm <= 1.0 and rot_deg <= 0.1, (pos_mm, rot_deg)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[np.ndarray]]:
+    """8 eye-to-hand views written as PNGs, their poses and the camera file (seed 123)."""
+    tmp = tmp_path_factory.mktemp("he")
+    images, poses, _ = views(123, "eye-to-hand", n=8)
+    (tmp / "views").mkdir()
+    for name, img in images:
+        cv2.imwrite(str(tmp / "views" / f"{name}.png"), img)
+    save_camera(CAMERA, tmp / "camera.yaml")
+    return tmp, poses
+
+
+def _run(tmp: Path, poses: object, capsys: pytest.CaptureFixture[str], *extra: str) -> tuple[int, str, str]:
+    (tmp / "p.json").write_text(json.dumps({"base_from_ee": poses}))
+    out = tmp / "out" / "he.json"
+    args = [str(tmp / "views"), "--poses", str(tmp / "p.json"), "--camera", str(tmp / "camera.yaml")]
+    code = main(["calibrate-handeye", *args, "--out", str(out), "--overwrite", *extra])
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return code, captured.out, captured.err
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda p: p * np.diag([2.0, 2.0, 2.0, 1.0]), "rotation is not orthonormal"),
+        (lambda p: np.diag([1.0, 1.0, -1.0, 1.0]) @ p, "det -1, need \\+1"),
+        (lambda p: np.vstack([p[:3], [1.0, 2.0, 3.0, 4.0]]), r"last row must be \[0, 0, 0, 1\]"),
+        (lambda p: [["a"] * 4] * 4, "must be a 4x4 numeric matrix"),
+        (lambda p: [[1.0, 0.0], [0.0]], "must be a 4x4 numeric matrix"),
+    ],
+    ids=["scaled", "reflected", "last row", "strings", "ragged"],
+)
+def test_a_pose_that_is_not_a_rigid_transform_is_refused(
+    written: tuple[Path, list[np.ndarray]], capsys: pytest.CaptureFixture[str], edit: object, match: str
+) -> None:
+    # these were solved with and written (residuals of 35-3908 mm, exit 0) or raised a numpy traceback
+    tmp, poses = written
+    bad = [p.tolist() for p in poses]
+    value = edit(poses[3])  # type: ignore[operator]
+    bad[3] = value.tolist() if isinstance(value, np.ndarray) else value
+    code, _, err = _run(tmp, bad, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "base_from_ee[3]" in err and re.search(match, err), err
+    assert not (tmp / "out" / "he.json").exists()
+
+
+def test_poses_without_distinct_rotations_are_refused(
+    written: tuple[Path, list[np.ndarray]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    tmp, poses = written  # one pose for every view: cv2.error "determinant(R) is null" as a traceback
+    code, _, err = _run(tmp, [poses[0].tolist()] * len(poses), capsys)
+    assert code == 2 and "has no unique solution" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_wrong_mode_is_written_with_a_warning(
+    written: tuple[Path, list[np.ndarray]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    tmp, poses = written  # eye-to-hand data solved as eye-in-hand: a median residual of hundreds of mm
+    code, out, _ = _run(tmp, [p.tolist() for p in poses], capsys, "--mode", "eye-in-hand")
+    assert code == 0 and "shapeservo: warning: a median residual of" in out and "check --mode" in out
+    code, out, _ = _run(tmp, [p.tolist() for p in poses], capsys)
+    assert code == 0 and "warning" not in out

@@ -152,11 +152,15 @@ def solve_handeye(
         )
     a = [v.camera_from_board for v in views]
     b = [np.asarray(t, dtype=np.float64) if mode == "eye-to-hand" else _inv(np.asarray(t)) for t in base_from_ee]
-    rx, tx, rz, tz = cv2.calibrateRobotWorldHandEye(
-        *_split(a),
-        *_split(b),
-        method=_METHODS[method],
-    )
+    try:
+        rx, tx, rz, tz = cv2.calibrateRobotWorldHandEye(*_split(a), *_split(b), method=_METHODS[method])
+    except cv2.error as exc:  # e.g. "Iterations do not converge ... determinant(R) is null"
+        raise InputError(
+            f"hand-eye calibration of these {len(views)} views has no unique solution (OpenCV: {exc.err}): "
+            "the robot poses need rotations about at least two non-parallel axes, and the views must differ"
+        ) from None
+    if not all(np.isfinite(m).all() for m in (rx, tx, rz, tz)):
+        raise InputError(f"hand-eye calibration of these {len(views)} views gave a non-finite solution")
     x, z = _pose(rx, tx), _pose(rz, tz)
     residuals = [_residual(v, z @ bi @ _inv(x), camera) for v, bi in zip(views, b, strict=True)]
     wfb = np.eye(4) if world_from_base is None else np.asarray(world_from_base, dtype=np.float64)

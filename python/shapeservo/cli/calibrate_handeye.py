@@ -19,6 +19,9 @@ if TYPE_CHECKING:
 NAME = "calibrate-handeye"
 #: ChArUco marker side (m) of the default board (7 x 5 squares of 40 mm).
 HANDEYE_MARKER = 0.03
+#: A median position residual above this is reported as a likely wrong setting (a good calibration of
+#: rendered views: under 1 mm; of a real cell, a few mm).
+SUSPECT_RESIDUAL_MM = 10.0
 HELP = "hand-eye calibration from ChArUco/chessboard views and robot poses (writes world_from_camera or ee_from_camera)"
 EXAMPLE = "shapeservo calibrate-handeye views/ --poses poses.json --robot panda --camera camera.yaml --out handeye.json"
 
@@ -45,25 +48,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _poses(path: str, robot: str | None, n: int) -> list[np.ndarray]:
-    import numpy as np
 
     from shapeservo._load import read_json
+    from shapeservo._validate import float_array
     from shapeservo.errors import InputError
-    from shapeservo.robots import Arm
+    from shapeservo.robots import Arm, _check_se3
 
     data = read_json(path, "poses file")
     if not isinstance(data, dict) or ("q" in data) == ("base_from_ee" in data):
         raise InputError(f"poses file {path}: give exactly one of the keys 'q' and 'base_from_ee'")
     if "base_from_ee" in data:
-        poses = np.asarray(data["base_from_ee"], dtype=np.float64)
-        if poses.shape != (n, 4, 4) or not np.isfinite(poses).all():
-            raise InputError(f"poses file {path}: base_from_ee must be {n} finite 4x4 matrices, got {poses.shape}")
-        return list(poses)
+        raw = data["base_from_ee"]
+        if not isinstance(raw, list) or len(raw) != n:
+            got = f"{len(raw)} entries" if isinstance(raw, list) else type(raw).__name__
+            raise InputError(f"poses file {path}: base_from_ee must be {n} 4x4 matrices (one per image), got {got}")
+        # each a rigid transform: a scaled, sheared or reflected rotation was solved with and written
+        return [_check_se3(m, f"poses file {path}: base_from_ee[{i}]") for i, m in enumerate(raw)]
     if robot is None:
         raise InputError("poses given as joint vectors 'q' need --robot (kuka_lwr or panda)")
     arm = Arm.kuka_lwr(name="arm") if robot == "kuka_lwr" else Arm.panda(name="arm")
-    q = np.asarray(data["q"], dtype=np.float64)
-    if q.shape != (n, arm.nq) or not np.isfinite(q).all():
+    q = float_array(f"poses file {path}: q", data["q"], (None, None))
+    if q.shape != (n, arm.nq):
         raise InputError(f"poses file {path}: q must be {n} finite vectors of {arm.nq} joints, got {q.shape}")
     return [arm.fk(qi) for qi in q]
 
@@ -100,6 +105,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{r.name}: {r.position_mm:.3f} mm, {r.rotation_deg:.4f} deg, reprojection {r.reprojection_px:.3f} px")
     pos = [r.position_mm for r in he.residuals]
     print(f"{len(he.residuals)} views; residual median {np.median(pos):.3f} mm, max {max(pos):.3f} mm")
+    if np.median(pos) > SUSPECT_RESIDUAL_MM:
+        print(
+            f"shapeservo: warning: a median residual of {np.median(pos):.1f} mm says the views and poses disagree: "
+            "check --mode, the board's --square (and --marker), the poses' units (metres) and their order"
+        )
     he.save(args.out, overwrite=args.overwrite)
     print(f"wrote {args.out} ({he.key})")
     return 0
