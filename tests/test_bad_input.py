@@ -24,6 +24,7 @@ from shapeservo import synthetic as syn
 from shapeservo.calibration import Board
 from shapeservo.perception import ArucoMatcher, KltMatcher, as_gray
 from shapeservo.quality import LossThresholds
+from shapeservo.sim import simulate
 
 SHEET = syn.a4_sheet()
 CAM = syn.default_camera()
@@ -514,6 +515,10 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
     ("pose_error reflection", lambda: _core.pose_error(_REFLECTION), "reflection"),
     ("pose_error (3, 3)", lambda: _core.pose_error(np.eye(3)), r"must have shape \(4, 4\)"),
     ("from_pose_error 5", lambda: _core.from_pose_error(np.zeros(5)), "6 finite numbers"),
+    # ---- simulate
+    ("simulate iterations 2.7", lambda: simulate("a4-sheet", iterations=2.7), "iterations must be an integer"),
+    ("simulate iterations True", lambda: simulate("a4-sheet", iterations=True), "iterations must be an integer"),
+    ("simulate iterations 1e30", lambda: simulate("a4-sheet", iterations=10**30), "<= 10000000"),
     (
         "from_pose_error NaN",
         lambda: _core.from_pose_error(_with(np.zeros(6), (4,), np.nan)),
@@ -547,12 +552,15 @@ def test_one_exception_hierarchy() -> None:
         errors.TrackerBusyError,
         errors.WorldError,
         errors.InternalError,
+        errors.OutputError,
+        errors.OutOfMemoryError,
     ):
         assert issubclass(run_time, errors.RunError)
         assert issubclass(run_time, ShapeServoError)
         assert issubclass(run_time, RuntimeError)
         assert not issubclass(run_time, ValueError)
     assert not issubclass(ShapeServoError, (ValueError, RuntimeError))
+    assert issubclass(errors.OutOfMemoryError, MemoryError)
 
 
 # ----------------------------------------------------------- datasets

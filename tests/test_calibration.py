@@ -10,7 +10,7 @@ import pytest
 from shapeservo import Camera
 from shapeservo.calibration import Board, calibrate, render_board_view
 from shapeservo.cli import main
-from shapeservo.errors import ShapeServoError
+from shapeservo.errors import InputError, ShapeServoError
 
 K_TRUE = np.array([[620.0, 0.0, 318.0], [0.0, 615.0, 243.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
@@ -24,6 +24,17 @@ def test_camera_file_round_trip(tmp_path, ext):
     assert np.allclose(back.K, cam.K) and np.allclose(back.dist, cam.dist) and back.size == SIZE
     pix = np.array([[10.0, 20.0], [600.0, 400.0]])
     assert np.allclose(back.rays(pix), cam.rays(pix))
+
+
+def test_camera_save_replaces_a_file_only_when_asked(tmp_path) -> None:
+    # the refusal said "pass overwrite=True", which Camera.save did not take (a TypeError)
+    cam = Camera(K_TRUE, None, SIZE)
+    cam.save(tmp_path / "c.json")
+    with pytest.raises(InputError, match="overwrite"):
+        Camera(K_TRUE * [[2], [2], [1]], None, SIZE).save(tmp_path / "c.json")
+    assert np.allclose(Camera.load(tmp_path / "c.json").K, K_TRUE)
+    Camera(K_TRUE * [[2], [2], [1]], None, SIZE).save(tmp_path / "c.json", overwrite=True)
+    assert Camera.load(tmp_path / "c.json").K[0, 0] == 2 * K_TRUE[0, 0]
 
 
 def test_camera_yaml_is_opencv_readable(tmp_path):

@@ -154,6 +154,25 @@ def test_refused_value_names_the_combination(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"seeds": [0, 1.5]}, r"seeds must be an integer, got 1\.5 \(float\)"),  # ran seeds [0, 1]
+        ({"seeds": [True]}, r"seeds must be an integer, got True \(bool\)"),
+        ({"seeds": 3}, "seeds must be a range like '0-99' or integers, got int"),
+        ({"workers": 1.5}, r"workers must be an integer, got 1\.5"),  # a pool of int(1.5) = 1
+        ({"workers": "2"}, "workers must be an integer, got '2'"),  # a TypeError from '<'
+        ({"timeout_s": "5"}, "timeout_s must be a number of seconds, got '5'"),
+        ({"sets": "iterations=5"}, "sets must be a list of KEY=VALUE strings"),  # read letter by letter
+    ],
+)
+def test_arguments_of_the_wrong_type_are_refused(tmp_path, kwargs: dict[str, Any], match: str) -> None:
+    args = {"seeds": "0", **kwargs}
+    with pytest.raises(InputError, match=match):
+        sweep("a4-sheet", out=tmp_path / "s", progress=False, **args)
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
     ("extra", "named"),
     [
         ({"workers": 2}, "workers"),

@@ -66,14 +66,15 @@ class Camera:
         K = [[f_px, 0.0, width / 2.0], [0.0, f_px, height / 2.0], [0.0, 0.0, 1.0]]
         return cls(K, size=(width, height))
 
-    def save(self, path: str | PathLike[str]) -> Path:
-        """Writes an OpenCV-compatible camera file (.yaml/.yml/.xml via cv2.FileStorage, or .json).
+    def save(self, path: str | PathLike[str], *, overwrite: bool = False) -> Path:
+        """Writes an OpenCV-compatible camera file (.yaml/.yml/.xml via cv2.FileStorage, or .json),
+        atomically; an existing file is an InputError unless ``overwrite``.
 
         Keys: camera_matrix, distortion_coefficients, image_width, image_height.
         """
         from shapeservo.calibration import save_camera
 
-        return save_camera(self, path)
+        return save_camera(self, path, overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | PathLike[str]) -> Camera:

@@ -47,6 +47,10 @@ NonNegative = Annotated[float, Field(ge=0.0)]
 Bending = Annotated[float, Field(gt=0.0, le=1.0)]
 
 
+#: The most loop iterations a run may ask for (a scenario's ``iterations``, ``simulate(iterations=)``).
+MAX_ITERATIONS = 10_000_000
+
+
 class _Table(BaseModel):
     model_config = _STRICT
 
@@ -314,7 +318,7 @@ class ScenarioFile(_Table):
 
     name: str
     description: str = ""
-    iterations: Annotated[int, Field(ge=1, le=10_000_000)] = 300
+    iterations: Annotated[int, Field(ge=1, le=MAX_ITERATIONS)] = 300
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
     tolerance_mm: Positive = 1.0
     template: TemplateTable

@@ -8,10 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, integer
 from shapeservo.desired import infer_branch
 from shapeservo.errors import InputError, WorldError
 from shapeservo.scenario import Scenario, load_scenario
+from shapeservo.scenario_schema import MAX_ITERATIONS
 from shapeservo.sim.loop import ServoStep, StepOutcome, max_dist_mm
 from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result, slow_stage
 from shapeservo.sim.perception import Perception, SyntheticPerception
@@ -111,9 +112,7 @@ def simulate(
 
     s = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = s.seed if seed is None else _seed(seed)
-    n_iter = s.iterations if iterations is None else int(iterations)
-    if n_iter < 1:
-        raise InputError(f"iterations = {n_iter} is out of range: >= 1")
+    n_iter = s.iterations if iterations is None else integer("iterations", iterations, 1, MAX_ITERATIONS)
     if perception not in PERCEPTIONS:
         raise InputError(f"perception = {perception!r} must be 'synthetic' or 'images'")
     if perception == "synthetic" and detection_jitter_px is not None:

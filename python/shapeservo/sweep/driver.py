@@ -33,6 +33,7 @@ from shapeservo.sweep.spec import (
     parse_set,
     read_scenario,
     run_folder,
+    whole,
 )
 from shapeservo.sweep.summary import Layout, SweepSummary, summarise, write_runs_csv
 
@@ -86,7 +87,13 @@ class _Grid:
 
 def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str | SetSpec]) -> _Grid:
     source = read_scenario(scenario)
-    seed_list = parse_seeds(seeds) if isinstance(seeds, str) else tuple(int(s) for s in seeds)
+    if isinstance(seeds, str):
+        seed_list = parse_seeds(seeds)
+    else:
+        try:
+            seed_list = tuple(whole("seeds", s) for s in seeds)
+        except TypeError:  # not iterable
+            raise InputError(f"seeds must be a range like '0-99' or integers, got {type(seeds).__name__}") from None
     if not seed_list:
         raise InputError("seeds is empty: give at least one seed")
     bad = next((s for s in seed_list if not 0 <= s <= SEED_MAX), None)
@@ -264,10 +271,14 @@ def sweep(
     More than :data:`~shapeservo.sweep.spec.MAX_RUNS` runs (combinations x seeds) are refused before
     any is listed.
     """
+    if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float)):
+        raise InputError(f"timeout_s must be a number of seconds, got {timeout_s!r} ({type(timeout_s).__name__})")
     if timeout_s is not None and not timeout_s > 0:
         raise InputError(f"timeout = {timeout_s} s must be > 0")
-    if workers is not None and workers < 1:
+    if workers is not None and whole("workers", workers) < 1:
         raise InputError(f"workers = {workers} must be >= 1")
+    if isinstance(sets, str):  # a str is a sequence of one-letter sets
+        raise InputError(f"sets must be a list of KEY=VALUE strings, got the string {sets!r}: give [{sets!r}]")
     if workers is not None and isinstance(ray, str):
         raise InputError(
             f"workers = {workers} with the Ray cluster at {ray}: a cluster has its own CPUs (workers sets the "

@@ -90,6 +90,19 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def whole(name: str, value: Any) -> int:
+    """``value`` as an int: an int or a NumPy integer (``operator.index``), never a bool, a float (2.9 was
+    truncated to 2) or a string; without importing NumPy (a finished sweep given again imports nothing)."""
+    import operator
+
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        raise InputError(f"{name} must be an integer, got {value!r} (bool)")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise InputError(f"{name} must be an integer, got {value!r} ({type(value).__name__})") from None
+
+
 def first_repeat(seeds: Sequence[int]) -> int | None:
     """The first seed that ``seeds`` holds twice, or None (one pass)."""
     seen: set[int] = set()
