@@ -105,6 +105,21 @@ def test_calibration_recovers_intrinsics_within_1_percent(kind):
     assert result.rms < 0.3
 
 
+def test_views_that_cannot_determine_the_focal_length_are_refused() -> None:
+    # four parallel views gave fx = 21,700,528 px with an RMS of 0.0001 px, written with exit 0
+    board = Board("chessboard", 9, 6, 0.03)
+    parallel = [
+        render_board_view(board, K_TRUE, SIZE, [0.3, 0.0, 0.0], [x, y, 0.55], ppm=2500.0)
+        for x, y in [(-0.14, -0.08), (-0.12, -0.07), (-0.1, -0.09), (-0.13, -0.06)]
+    ]
+    with pytest.raises(InputError, match=r"same orientation in all 4 views \(their normals are within 0\.\d deg"):
+        calibrate(parallel, board)
+    views = _views(board, 4)
+    with pytest.raises(InputError, match="views view 1 and view 3 are the same image"):  # fx 876 for 600
+        calibrate([views[0], views[1], views[2], views[1].copy()], board)
+    assert calibrate(views, board).tilt_spread_deg > 30.0
+
+
 def test_calibrate_command(tmp_path, capsys):
     board = Board("chessboard", 9, 6, 0.03)
     paths = []

@@ -6,6 +6,8 @@ Camera file keys (the OpenCV calibration sample's): ``camera_matrix`` (3x3),
 
 from __future__ import annotations
 
+import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -201,12 +203,26 @@ class Board:
         return np.asarray(obj_points, np.float64).reshape(-1, 3), np.asarray(img_points, np.float64).reshape(-1, 2)
 
 
+#: Below this largest angle between the board's normals over the views the calibration is refused: parallel
+#: views do not separate the focal length from the distance (Zhang 2000). Measured on rendered chessboard
+#: views (600 px focal length, 640 x 480): spreads of 2.4-5.7 deg gave focal lengths 6-10 % off, of
+#: 11-17 deg 0.5-2 %, of 30-68 deg 0.1-0.2 %; four parallel views gave 21,700,528 px.
+MIN_TILT_SPREAD_DEG = 5.0
+#: Below this spread the calibration is written with a warning (errors of a few percent).
+LOW_TILT_SPREAD_DEG = 15.0
+
+
 @dataclass(frozen=True)
 class Calibration:
+    """A camera calibration: the camera, the reprojection RMS (px), the views used and those refused (no
+    board found), and ``tilt_spread_deg``, the largest angle between the board's normals over the views
+    used (below :data:`LOW_TILT_SPREAD_DEG` the focal length is uncertain by a few percent)."""
+
     camera: Camera
     rms: float
     used: tuple[str, ...]
     rejected: tuple[str, ...]
+    tilt_spread_deg: float = math.nan
 
 
 def calibrate(
@@ -227,6 +243,7 @@ def calibrate(
         else [str(item) if isinstance(item, (str, Path)) else f"view {k}" for k, item in enumerate(images)]
     )
     obj_pts, img_pts, used, rejected = [], [], [], []
+    seen: dict[str, str] = {}  # image digest -> the view's name
     size: tuple[int, int] | None = None
     for name, item in zip(names, images, strict=True):
         img: ArrayLike | None
@@ -241,6 +258,10 @@ def calibrate(
             size = (gray.shape[1], gray.shape[0])
         elif size != (gray.shape[1], gray.shape[0]):
             raise InputError(f"image {name} is {gray.shape[1]} x {gray.shape[0]}, the first was {size}")
+        digest = hashlib.sha256(gray.tobytes()).hexdigest()
+        if digest in seen:
+            raise InputError(f"views {seen[digest]} and {name} are the same image: each view must show the board anew")
+        seen[digest] = name
         found = board.detect(gray)
         if found is None:
             rejected.append(name)
@@ -255,8 +276,16 @@ def calibrate(
         )
     assert size is not None
     flags = 0 if free_k3 else cv2.CALIB_FIX_K3
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
-    return Calibration(Camera(K, dist.reshape(-1), size), float(rms), tuple(used), tuple(rejected))
+    rms, K, dist, rvecs, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
+    normals = np.array([cv2.Rodrigues(r)[0][:, 2] for r in rvecs])
+    spread = float(np.degrees(np.arccos(np.clip(normals @ normals.T, -1.0, 1.0))).max())
+    if spread < MIN_TILT_SPREAD_DEG:
+        raise InputError(
+            f"the board has the same orientation in all {len(used)} views (their normals are within {spread:.1f} deg "
+            f"of each other, fewer than {MIN_TILT_SPREAD_DEG:g}): the focal length is undetermined "
+            f"(fx = {K[0, 0]:.4g} px); tilt the board by 20-45 deg in different directions"
+        )
+    return Calibration(Camera(K, dist.reshape(-1), size), float(rms), tuple(used), tuple(rejected), spread)
 
 
 def render_board_view(

@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from shapeservo.calibration import Board, calibrate, save_camera
+    from shapeservo.calibration import LOW_TILT_SPREAD_DEG, Board, calibrate, save_camera
 
     marker, dictionary = charuco_options(args, marker=None)
     check_output(args.out, overwrite=args.overwrite, kind="file")
@@ -36,7 +36,16 @@ def run(args: argparse.Namespace) -> int:
     for name in result.rejected:
         print(f"shapeservo: warning: board not found in {name}; view refused", file=sys.stderr)
     save_camera(result.camera, args.out, rms=result.rms, overwrite=args.overwrite)
-    print(f"used {len(result.used)} of {len(args.images)} views; reprojection RMS {result.rms:.4f} px")
+    print(
+        f"used {len(result.used)} of {len(args.images)} views; reprojection RMS {result.rms:.4f} px; "
+        f"the board's normals {result.tilt_spread_deg:.1f} deg apart at most"
+    )
+    if result.tilt_spread_deg < LOW_TILT_SPREAD_DEG:
+        print(
+            f"shapeservo: warning: views tilted less than {LOW_TILT_SPREAD_DEG:g} deg from each other leave the "
+            "focal length uncertain by a few percent; add views with the board tilted 20-45 deg",
+            file=sys.stderr,
+        )
     print(result.camera)
     print(f"wrote {args.out}")
     return 0
