@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import signal
 import zipfile
 from collections.abc import Callable, Iterator
@@ -381,6 +382,60 @@ def test_track_checks_outputs_and_patches_before_the_run(tmp_path: Path, capsys:
     code, err = _cli([*base, "--patches", str(patches), "--out", str(tmp_path / "new.npz")], capsys)
     assert code == 2 and "points for 3 frames" in err and "has 4" in err
     assert "tracking" not in capsys.readouterr().out  # refused before the run started
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (["--record", "OUT"], "--out and --record are the same file"),  # the recording was lost
+        (["--overlay", "OUT"], "--out and --overlay are the same file"),
+        (["--record", "r.mp4", "--overlay", "r.mp4"], "the recording and the video are the same file"),
+        (["--record", "r.txt"], r"recording r\.txt: the name must end in \.rrd"),
+    ],
+    ids=["out is record", "out is overlay", "record is overlay", "record not rrd"],
+)
+def test_track_refuses_outputs_that_would_overwrite_each_other(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, extra: list[str], match: str
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    folder, template, camera = _track_inputs(tmp_path, 2)
+    out = "s.npz"
+    argv = ["track", str(folder), "--template", str(template), "--camera", str(camera), "-q", "--out", out]
+    code, err = _cli([*argv, *[out if e == "OUT" else e for e in extra]], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and re.search(match, err), err
+    assert not any(p.suffix in (".npz", ".rrd", ".mp4", ".txt") for p in tmp_path.iterdir() if p.name != "sheet.npz")
+
+
+def test_track_with_a_camera_file_of_another_image_size_fails_at_the_first_frame(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # each frame was flagged with its own warning line (thousands for a video), then "no frame was tracked"
+    folder, template, _ = _track_inputs(tmp_path, 5)
+    Camera(CAM.K, None, (1280, 960)).save(tmp_path / "big.yaml")
+    argv = ["track", str(folder), "--template", str(template), "--camera", str(tmp_path / "big.yaml"), "-q"]
+    code, err = _cli([*argv, "--out", str(tmp_path / "s.npz")], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "the source's first frame is 640 x 480, the camera 1280 x 960" in err
+    assert not (tmp_path / "s.npz").exists()
+
+
+def test_track_says_when_a_video_gives_fewer_frames_than_it_declares(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import cv2
+
+    _, template, camera = _track_inputs(tmp_path, 0)
+    video = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10.0, (640, 480))
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # noise: JPEG frames of some size, so that half the file is half the frames
+        writer.write(cv2.cvtColor(rng.integers(0, 255, (480, 640), dtype=np.uint8), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])  # the header still declares 20 frames
+    argv = ["track", str(video), "--template", str(template), "--camera", str(camera), "-q"]
+    _, err = _cli([*argv, "--out", str(tmp_path / "s.npz")], capsys)
+    assert re.search(rf"warning: {re.escape(str(video))} declares 20 frames; \d+ could be read", err), err
 
 
 def test_track_where_nothing_was_tracked_fails_and_writes_nothing(

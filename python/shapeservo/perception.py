@@ -573,6 +573,10 @@ def _video_frames(
     cap.release()
 
 
+class _WrongCameraError(InputError):
+    """The first frame does not have the camera's image size (raised out of :func:`track_frames`)."""
+
+
 @dataclass
 class TrackRun:
     """Per-frame output of :func:`track_frames` (F frames, n particles).
@@ -682,7 +686,10 @@ def track_frames(
                 raise InputError("unreadable frame")
             gray = as_gray(frame)
             if camera.size is not None and (gray.shape[1], gray.shape[0]) != camera.size:
-                raise InputError(f"frame is {gray.shape[1]} x {gray.shape[0]}, the camera {camera.size}")
+                size = f"frame is {gray.shape[1]} x {gray.shape[0]}, the camera {camera.size[0]} x {camera.size[1]}"
+                if not shapes:  # the camera file is not this source's: every frame would be flagged
+                    raise _WrongCameraError(f"the source's first {size}: is the camera file for this source?")
+                raise InputError(size)
             match = matcher.match(gray)
             if match.warnings:
                 flag = "; ".join(match.warnings)
@@ -705,6 +712,8 @@ def track_frames(
                 log.warning("frame %s: tracking lost: %s", name, reason)
             else:
                 current = r.shape.copy()
+        except _WrongCameraError:
+            raise
         except (InputError, TrackingDivergedError, cv2.error) as exc:
             flag = f"{flag}; {exc}" if flag else str(exc)
             log.warning("frame %s: %s", name, exc)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -60,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.out).suffix != ".npz":
         raise InputError(f"--out {args.out} must be an .npz file")
     outputs = [args.out] + ([args.overlay] if args.overlay else [])
+    for option in ("overlay", "record"):
+        other = getattr(args, option)
+        if other and Path(other).absolute() == Path(args.out).absolute():
+            raise InputError(f"--out and --{option} are the same file {args.out}: give each its own")
     check_output(args.out, overwrite=args.overwrite, kind="file")
     fps = _fps(args)
     recorder = recorder_from_args(args, fps=fps, video=args.overlay)  # checks --overlay / --record now
@@ -82,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
 
         recorder.start(scene_for_tracking(template, camera, fps=fps, image_size=camera.size or (0, 0)))
         stack.enter_context(publishing(recorder))  # written with --out, or not at all
+        total = source_length(args.source)
         result = track_frames(
             frames,
             template,
@@ -90,9 +96,15 @@ def run(args: argparse.Namespace) -> int:
             known_ids=known_ids,
             known_points=known_points,
             progress=not args.quiet,
-            total=source_length(args.source),
+            total=total,
             recorder=recorder,
         )
+        if total is not None and len(result.ok) < total:
+            print(
+                f"shapeservo: warning: {args.source} declares {total} frames; {len(result.ok)} could be read "
+                "(a truncated or damaged file?)",
+                file=sys.stderr,
+            )
         _summary(result)
         result.write_npz(tmp)
     print(f"wrote {' and '.join(outputs)}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from shapeservo.errors import InputError
 from shapeservo.viz.records import ArmView, Frame, NullRecorder, Recorder, Scene, TeeRecorder
 
 __all__ = ["ArmView", "Frame", "NullRecorder", "Recorder", "Scene", "TeeRecorder", "open_recorder"]
@@ -30,6 +31,8 @@ def open_recorder(
     ``record``: a .rrd file; ``view``: stream to a viewer (spawned, or the one at ``connect``,
     e.g. ``rerun+http://127.0.0.1:9876/proxy``); ``video``: an MP4 at ``fps``.
     """
+    if record is not None and video is not None and Path(record).absolute() == Path(video).absolute():
+        raise InputError(f"the recording and the video are the same file {record}: give each its own")
     recorders: list[Recorder] = []
     if video is not None:
         from shapeservo.viz.video import VideoRecorder

@@ -99,6 +99,8 @@ class RerunRecorder:
                 ) from exc
         if connect is not None:
             _check_viewer(connect)
+        if path is not None and Path(path).suffix.lower() != ".rrd":
+            raise InputError(f"recording {path}: the name must end in .rrd (Rerun's file format)")
         self._path = None if path is None else check_output(path, overwrite=overwrite, kind="file")
         self._spawn, self._connect, self._flush_s = spawn, connect, flush_s
         self._tmp: Path | None = None
