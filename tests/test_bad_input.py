@@ -21,9 +21,11 @@ from shapeservo import (
     evaluation,
 )
 from shapeservo import synthetic as syn
-from shapeservo.calibration import Board
-from shapeservo.perception import ArucoMatcher, KltMatcher, as_gray
+from shapeservo.calibration import Board, calibrate, load_camera
+from shapeservo.perception import ArucoMatcher, KltMatcher, as_gray, open_source, quad_centres, template_from_photo
+from shapeservo.printable import MarkerSpec, check_spec
 from shapeservo.quality import LossThresholds
+from shapeservo.scenario import load_scenario
 from shapeservo.sim import simulate
 
 SHEET = syn.a4_sheet()
@@ -35,6 +37,7 @@ PX = CAM.project(TRUTH)
 GRIP = [syn.grid_patch(ROWS, COLS, side="left"), syn.grid_patch(ROWS, COLS, side="right")]
 PATCHES = [Patch.from_shape(g, TRUTH, np.eye(4)) for g in GRIP]
 POSES = np.stack([np.eye(4), np.eye(4)])
+PHOTO = np.full((480, 640), 128, np.uint8)
 
 
 def _with(a: np.ndarray, index: tuple[int, ...], value: float) -> np.ndarray:
@@ -515,6 +518,112 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
     ("pose_error reflection", lambda: _core.pose_error(_REFLECTION), "reflection"),
     ("pose_error (3, 3)", lambda: _core.pose_error(np.eye(3)), r"must have shape \(4, 4\)"),
     ("from_pose_error 5", lambda: _core.from_pose_error(np.zeros(5)), "6 finite numbers"),
+    # ---- arguments of the wrong type or shape (bare TypeError / AttributeError / numpy errors, or accepted)
+    (
+        "open_source -1",
+        lambda: open_source(-1),
+        "camera index -1 is negative",
+    ),  # SIGSEGV in cv2.VideoCapture
+    (
+        "open_source None",
+        lambda: open_source(None),  # type: ignore[arg-type]
+        "source must be a path, a URL or a camera index",
+    ),
+    (
+        "load_camera None",
+        lambda: load_camera(None),  # type: ignore[arg-type]
+        "camera file must be a path",
+    ),
+    (
+        "template save 3",
+        lambda: SHEET.save(3),  # type: ignore[arg-type]
+        "the output path must be a path",
+    ),
+    (
+        "template save overwrite 'yes'",
+        lambda: SHEET.save("t.npz", overwrite="yes"),  # type: ignore[arg-type]
+        "overwrite must be True or False",
+    ),
+    (
+        "overrides list",
+        lambda: load_scenario("a4-sheet", overrides=[1, 2]),  # type: ignore[arg-type]
+        "overrides must be a mapping",
+    ),
+    (
+        "overrides int key",
+        lambda: load_scenario("a4-sheet", overrides={1: 5}),  # type: ignore[dict-item]
+        "keys must be scenario keys",
+    ),
+    (
+        "controller patches None",
+        lambda: ShapeController(SHEET, None),  # type: ignore[arg-type]
+        "patches must be a list",
+    ),
+    (
+        "controller shared particle",
+        lambda: ShapeController(SHEET, [PATCHES[0], PATCHES[0]]),
+        "is in patch 0 and in patch 1",
+    ),
+    (
+        "photo camera K",
+        lambda: template_from_photo(PHOTO, _K, marker_size_m=0.01, dictionary="DICT_4X4_100"),
+        "camera must be a shapeservo.Camera",
+    ),  # type: ignore[arg-type]
+    (
+        "photo marker size str",
+        lambda: template_from_photo(PHOTO, CAM, marker_size_m="0.01", dictionary="DICT_4X4_100"),
+        "marker_size_m must be a real number",
+    ),  # type: ignore[arg-type]
+    (
+        "spec marker size str",
+        lambda: check_spec(SHEET, MarkerSpec("DICT_4X4_100", "0.01", IDS)),
+        "marker size .m. must be a real number",
+    ),  # type: ignore[arg-type]
+    (
+        "spec fractional ids",
+        lambda: check_spec(SHEET, MarkerSpec("DICT_4X4_100", 0.01, IDS + 0.5)),
+        "marker ids must be a 1-D array of integers",
+    ),
+    (
+        "quad_centres (3, 2)",
+        lambda: quad_centres(np.zeros((3, 2))),
+        r"corners must have shape \(N, 4, 2\)",
+    ),
+    (
+        "quad_centres (2, 8)",
+        lambda: quad_centres(np.arange(16.0).reshape(2, 8)),
+        r"corners must have shape \(N, 4, 2\)",
+    ),
+    (
+        "quad_centres NaN",
+        lambda: quad_centres(np.full((1, 4, 2), np.nan)),
+        "corners contains a non-finite value",
+    ),
+    (
+        "klt of a str",
+        lambda: KltMatcher("x"),  # type: ignore[arg-type]
+        "detector must be an ArucoMatcher",
+    ),
+    (
+        "aruco n_particles 1000",
+        lambda: ArucoMatcher(dictionary="DICT_4X4_50", n_particles=1000),
+        "DICT_4X4_50 has 50 markers",
+    ),
+    (
+        "calibrate names",
+        lambda: calibrate([PHOTO, PHOTO], Board("chessboard", 9, 6, 0.03), names=["a"]),
+        "names has 1 entries for 2 images",
+    ),
+    (
+        "camera dist 2-D",
+        lambda: Camera(_K, [[0.1, 0.0], [0.0, 0.0]]),
+        r"dist must be one row of coefficients, got shape \(2, 2\)",
+    ),
+    (
+        "camera K last row",
+        lambda: Camera([[600, 0, 320], [0, 600, 240], [1e-9, 0, 1]]),
+        r"last row \[0, 0, 1\]",
+    ),
     # ---- simulate
     ("simulate iterations 2.7", lambda: simulate("a4-sheet", iterations=2.7), "iterations must be an integer"),
     ("simulate iterations True", lambda: simulate("a4-sheet", iterations=True), "iterations must be an integer"),
@@ -730,3 +839,20 @@ def test_rigid_fit_of_non_finite_or_overflowing_points(scale: float) -> None:
 
 def test_from_pose_error_of_a_huge_angle() -> None:
     _finite_or_bad_input(lambda: _core.from_pose_error(np.array([0, 0, 0, 1e300, 0, 0.0])))
+
+
+def test_a_cameras_matrices_are_read_only() -> None:
+    # `camera.K[0, 0] = -5` left K_inv stale, and project() went on with the old focal length
+    camera = syn.default_camera()
+    with pytest.raises(ValueError, match="read-only"):
+        camera.K[0, 0] = -5.0
+    with pytest.raises(ValueError, match="read-only"):
+        camera.K_inv[0, 0] = 1.0
+
+
+def test_dotted_overrides_are_the_tables_they_name() -> None:
+    # {"noise.sigma_px": 0} was refused as "unknown key noise.sigma_px", a valid key in --set's form
+    dotted = load_scenario("a4-sheet", overrides={"noise.sigma_px": 0, "control.lam": 0.2})
+    nested = load_scenario("a4-sheet", overrides={"noise": {"sigma_px": 0}, "control": {"lam": 0.2}})
+    assert dotted.overrides == nested.overrides == (("noise.sigma_px", 0), ("control.lam", 0.2))
+    assert (dotted.sigma_px, dotted.control.lam) == (nested.sigma_px, nested.control.lam) == (0, 0.2)

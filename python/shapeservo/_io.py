@@ -19,6 +19,7 @@ import math
 import os
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager
+from os import PathLike
 from pathlib import Path
 from typing import Any
 
@@ -28,11 +29,22 @@ from shapeservo.errors import InputError, OutputError
 #: made here, whatever the input (other ``OSError``s pass through unchanged)
 _WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
-__all__ = ["atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
+__all__ = ["as_path", "atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
+
+
+def as_path(value: object, what: str) -> Path:
+    """``value`` (a str or an os.PathLike) as a Path; an :class:`InputError` naming ``what`` otherwise
+    (``Path(3)`` raises a bare TypeError, and ``Path("")`` is the current folder)."""
+    if isinstance(value, bool) or not isinstance(value, str | os.PathLike):
+        raise InputError(f"{what} must be a path (str or os.PathLike), got {type(value).__name__} {value!r}")
+    text = os.fspath(value)
+    if not isinstance(text, str) or not text:
+        raise InputError(f"{what} must be a non-empty path, got {value!r}")
+    return Path(text)
 
 
 def check_output(
-    path: str | Path, *, overwrite: bool = False, kind: str = "dir", outputs: Collection[str] = ()
+    path: str | PathLike[str], *, overwrite: bool = False, kind: str = "dir", outputs: Collection[str] = ()
 ) -> Path:
     """Checks before any work that ``path`` can be written: refuses an existing output unless ``overwrite``.
 
@@ -43,7 +55,9 @@ def check_output(
     their ancestors, nor a mount point. ``kind = "file"``: ``path`` must be absent or (with
     ``overwrite``) a regular file. The parent must be (or be creatable as) a writable folder.
     """
-    p = Path(path)
+    p = as_path(path, "the output path")
+    if not isinstance(overwrite, bool):  # "no" would be truthy
+        raise InputError(f"overwrite must be True or False, got {type(overwrite).__name__} {overwrite!r}")
     if p.exists() or p.is_symlink():
         if kind == "dir" and not p.is_dir():
             raise InputError(f"output folder {p} exists and is not a folder")
@@ -123,7 +137,7 @@ def atomic_dir(path: str | Path, *, overwrite: bool = False, outputs: Collection
 
 
 @contextmanager
-def atomic_file(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
+def atomic_file(path: str | PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
     """Yields a temporary file name beside ``path`` (same suffix); on a clean exit renames it to ``path``."""
     import tempfile
 

@@ -22,6 +22,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from shapeservo._io import as_path
 from shapeservo.errors import InputError
 
 __all__ = ["MAX_JSON_BYTES", "MAX_NPZ_ELEMENTS", "read_json", "read_npz", "regular_file"]
@@ -39,7 +40,7 @@ _NPZ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, No
 
 def regular_file(path: str | PathLike[str], what: str) -> Path:
     """``path`` when it is a regular file (or a link to one); InputError otherwise, before anything opens it."""
-    p = Path(path)
+    p = as_path(path, what)
     if not p.exists():
         raise InputError(f"cannot read {what} {p}: it does not exist")
     if not p.is_file():

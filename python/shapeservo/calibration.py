@@ -245,6 +245,8 @@ def calibrate(
     obj_pts, img_pts, used, rejected = [], [], [], []
     seen: dict[str, str] = {}  # image digest -> the view's name
     size: tuple[int, int] | None = None
+    if len(names) != len(images):
+        raise InputError(f"names has {len(names)} entries for {len(images)} images: give one name per image")
     for name, item in zip(names, images, strict=True):
         img: ArrayLike | None
         if isinstance(item, (str, Path)):

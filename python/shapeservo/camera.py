@@ -36,7 +36,7 @@ class Camera:
         k = float_array("K", K, (3, 3))
         if abs(np.linalg.det(k)) < 1e-12 or k[0, 0] <= 0 or k[1, 1] <= 0:
             raise InputError(f"K is singular or has non-positive focal lengths: {k.tolist()}")
-        if not np.allclose(k[2], [0.0, 0.0, 1.0]) or k[1, 0] != 0:
+        if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1 or k[1, 0] != 0:
             raise InputError(f"K must be upper triangular with last row [0, 0, 1], got {k.tolist()}")
         lo, hi = FOCAL_RANGE_PX
         if not (lo <= k[0, 0] <= hi and lo <= k[1, 1] <= hi) or np.abs(k[:2, 1:]).max() > MAX_OFFSET_PX:
@@ -47,9 +47,17 @@ class Camera:
             )
         self.K: FloatArray = k
         self.K_inv: FloatArray = cast(FloatArray, np.linalg.inv(k))
+        for m in (self.K, self.K_inv):  # read-only: an edited K would leave K_inv stale
+            m.setflags(write=False)
         self.dist: FloatArray | None = None
         if dist is not None:
-            d = float_array("dist", np.ravel(np.asarray(dist)), (None,))
+            try:
+                raw = np.asarray(dist)
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"dist must be a real numeric array: {exc}") from None
+            if sum(n > 1 for n in raw.shape) > 1:  # (1, 5) and (5, 1), as OpenCV returns them, are one row
+                raise InputError(f"dist must be one row of coefficients, got shape {raw.shape}")
+            d = float_array("dist", np.ravel(raw), (None,))
             if len(d) not in _DIST_LENGTHS:
                 raise InputError(f"dist must have {_DIST_LENGTHS} coefficients, got {len(d)}")
             self.dist = d if np.any(d != 0) else None

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,9 +110,17 @@ def checked_patches(template: Template, patches: Sequence[Patch | tuple[ArrayLik
     """The patches of a controller of ``template``, checked (at least one; each valid)."""
     if not isinstance(template, Template):
         raise InputError(f"template must be a shapeservo.Template, got {type(template).__name__}")
-    if len(patches) == 0:
+    if isinstance(patches, str | bytes) or not isinstance(patches, Iterable):
+        raise InputError(f"patches must be a list of Patch or (ids, points_ee) pairs, got {type(patches).__name__}")
+    checked = [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
+    if not checked:
         raise InputError("shape control needs at least one patch")
-    return [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
+    owner: dict[int, int] = {}
+    for k, patch in enumerate(checked):  # two grippers cannot hold one particle at two places
+        for i in patch.ids.tolist():
+            if owner.setdefault(i, k) != k:
+                raise InputError(f"particle {i} is in patch {owner[i]} and in patch {k}: each particle has one gripper")
+    return checked
 
 
 def _as_patch(index: int, patch: Patch | tuple[ArrayLike, ArrayLike], n: int) -> Patch:

@@ -10,6 +10,7 @@ diagonals of the four sub-pixel refined corners).
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from os import PathLike
@@ -137,7 +138,7 @@ def _as_uint8(img: np.ndarray) -> np.ndarray:
 
 def quad_centres(corners: ArrayLike) -> FloatArray:
     """Intersection of the diagonals of quads (k, 4, 2): the projective centre of each marker."""
-    c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    c = float_array("corners", corners, (None, 4, 2))  # not reshaped: a (2, 8) array is not two quads
     h = np.concatenate([c, np.ones((len(c), 4, 1))], axis=2)
     d1 = np.cross(h[:, 0], h[:, 2])
     d2 = np.cross(h[:, 1], h[:, 3])
@@ -156,7 +157,9 @@ def _id_map(spec: MarkerSpec | None, dictionary: str, n: int | None) -> np.ndarr
         ids = id_array(f"marker ids of {dictionary}", spec.marker_ids, size)
         lut[ids] = np.arange(len(ids))
     else:
-        m = size if n is None else min(integer("n_particles", n, 0), size)
+        m = size if n is None else integer("n_particles", n, 0)
+        if m > size:  # was cut to the dictionary's size without a word
+            raise InputError(f"n_particles = {m}: {dictionary} has {size} markers, one per particle at most")
         lut[:m] = np.arange(m)
     return lut
 
@@ -261,6 +264,8 @@ class KltMatcher:
         reseed_fraction: float = 0.9,
         redetect_every: int = 0,
     ) -> None:
+        if not isinstance(detector, ArucoMatcher):
+            raise InputError(f"detector must be an ArucoMatcher (it finds the markers), got {type(detector).__name__}")
         self.detector = detector
         win = integer("win_size", win_size, 3, 1001)
         self.win = (win, win)
@@ -441,8 +446,9 @@ def template_from_photo(
     The in-plane axes follow the markers' edges (x along the top edge of the
     markers); the origin is the centroid.
     """
-    if not (np.isfinite(marker_size_m) and marker_size_m > 0):
-        raise InputError(f"marker_size_m must be > 0, got {marker_size_m}")
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a shapeservo.Camera (e.g. Camera.load(...)), got {type(camera).__name__}")
+    marker_size_m = real("marker_size_m", marker_size_m, 0.0, lo_open=True)
     matcher = ArucoMatcher(dictionary=dictionary)
     res = matcher.match(image)
     quads = matcher.last_corners
@@ -503,7 +509,7 @@ def template_from_photo(
 _IMAGE_EXT = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 
 
-def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
+def open_source(source: str | int | os.PathLike[str]) -> Iterator[tuple[str, MatLike | None]]:
     """Iterator of (name, frame or None) over a video file, a folder of images, a camera index or a stream URL.
 
     ShapeServoError when the source cannot be opened; a frame that cannot be read
@@ -511,6 +517,12 @@ def open_source(source: str | int) -> Iterator[tuple[str, MatLike | None]]:
     ``http://``, ...: anything with ``://``) is opened by OpenCV's ``VideoCapture``.
     """
 
+    if isinstance(source, bool) or not isinstance(source, int | str | os.PathLike):
+        raise InputError(f"source must be a path, a URL or a camera index, got {type(source).__name__}")
+    if isinstance(source, os.PathLike):
+        source = os.fspath(source)
+    if isinstance(source, int) and source < 0:  # cv2.VideoCapture(-1) crashed the interpreter (SIGSEGV)
+        raise InputError(f"camera index {source} is negative: cameras are numbered from 0")
     if isinstance(source, int) or (isinstance(source, str) and source.isdigit()):
         cap = cv2.VideoCapture(int(source))
         if not cap.isOpened():
@@ -600,7 +612,7 @@ class TrackRun:
     def save(self, path: str | PathLike[str], *, overwrite: bool = False) -> Path:
         """Writes the run as NPZ to ``path``, atomically; an existing file is an InputError unless
         ``overwrite``. Returns the path."""
-        with atomic_file(Path(path), overwrite=overwrite) as tmp:
+        with atomic_file(path, overwrite=overwrite) as tmp:
             self.write_npz(tmp)
         return Path(path)
 

@@ -94,14 +94,15 @@ def check_spec(template: Template, spec: MarkerSpec) -> None:
     """ShapeServoError unless ``spec`` fits ``template`` (ids unique, in the dictionary, one per particle)."""
     size = dictionary_size(spec.dictionary)
     ids = np.asarray(spec.marker_ids)
+    if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):  # 0.5 was truncated to marker 0 when drawn
+        raise InputError(f"marker ids must be a 1-D array of integers, got dtype {ids.dtype} and shape {ids.shape}")
     if len(ids) != template.n:
         raise InputError(f"the marker file maps {len(ids)} markers but the template has {template.n} particles")
     if len(ids) and (ids.min() < 0 or ids.max() >= size):
         raise InputError(f"marker ids up to {int(ids.max())} do not fit {spec.dictionary}, which has {size} markers")
     if len(np.unique(ids)) != len(ids):
         raise InputError("the marker file maps the same marker id to two particles")
-    if not (np.isfinite(spec.marker_size) and spec.marker_size > 0):
-        raise InputError(f"marker size must be > 0 m, got {spec.marker_size}")
+    real("marker size (m)", spec.marker_size, 0.0, lo_open=True)
 
 
 def default_marker_size(template: Template, fraction: float = 0.65) -> float:

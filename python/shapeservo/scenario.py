@@ -30,6 +30,7 @@ each arm's desired (and initial) patch pose moved and turned within the given bo
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -233,7 +234,7 @@ def builtin_names() -> list[str]:
     return sorted(p.name[:-5] for p in _scenario_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def load_scenario(name_or_path: str | Path, *, overrides: dict[str, Any] | None = None) -> Scenario:
+def load_scenario(name_or_path: str | Path, *, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """A built-in scenario by name, or a TOML file by path; ``overrides`` update top-level tables/keys."""
     src = str(name_or_path)
     path = Path(src)
@@ -254,6 +255,7 @@ def load_scenario(name_or_path: str | Path, *, overrides: dict[str, Any] | None 
         raise InputError(f"scenario {src}: invalid TOML: {exc}") from exc
     except RecursionError:
         raise InputError(f"scenario {src}: arrays or tables nested too deeply") from None
+    overrides = _nested(overrides)
     if overrides:
         data = _merge(data, overrides)
     try:
@@ -273,6 +275,35 @@ def _dotted(table: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     out: list[tuple[str, Any]] = []
     for k, v in table.items():
         out.extend(_dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else [(f"{prefix}{k}", v)])
+    return out
+
+
+def _nested(overrides: object) -> dict[str, Any]:
+    """``overrides`` as nested tables: a mapping of str keys, where a dotted key (``"noise.sigma_px"``, as
+    ``--set`` writes it) stands for its tables (``{"noise": {"sigma_px": ...}}``)."""
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, Mapping):
+        raise InputError(
+            f"overrides must be a mapping such as {{'noise': {{'sigma_px': 0}}}} or {{'noise.sigma_px': 0}}, "
+            f"got {type(overrides).__name__}"
+        )
+    out: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if not isinstance(key, str) or not key:
+            raise InputError(f"overrides: keys must be scenario keys (non-empty str), got {key!r}")
+        *tables, leaf = key.split(".")
+        node = out
+        for t in tables:
+            node = node.setdefault(t, {})
+            if not isinstance(node, dict):
+                raise InputError(f"overrides: {key} sets a key inside {t}, which is given a value of its own")
+        if isinstance(value, Mapping):
+            value = _nested(value)
+        if isinstance(node.get(leaf), dict) and isinstance(value, dict):
+            node[leaf] = _merge(node[leaf], value)
+        else:
+            node[leaf] = value
     return out
 
 

@@ -126,7 +126,7 @@ class Template:
 
         An existing file is an InputError unless ``overwrite``.
         """
-        with atomic_file(Path(path), overwrite=overwrite) as tmp:
+        with atomic_file(path, overwrite=overwrite) as tmp:
             self.write_npz(tmp)
         return Path(path)
 
@@ -147,8 +147,9 @@ class Template:
         for key in ("rest", "triangles"):
             if key not in data:
                 raise InputError(f"{where} lacks the key {key!r}")
+        bending = scalar(data, "bending", where)  # its message names the file already
         try:
-            return cls(data["rest"], data["triangles"], bending=scalar(data, "bending", where))
+            return cls(data["rest"], data["triangles"], bending=bending)
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from exc
 
