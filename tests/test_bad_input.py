@@ -605,11 +605,6 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         "detector must be an ArucoMatcher",
     ),
     (
-        "aruco n_particles 1000",
-        lambda: ArucoMatcher(dictionary="DICT_4X4_50", n_particles=1000),
-        "DICT_4X4_50 has 50 markers",
-    ),
-    (
         "calibrate names",
         lambda: calibrate([PHOTO, PHOTO], Board("chessboard", 9, 6, 0.03), names=["a"]),
         "names has 1 entries for 2 images",
@@ -856,3 +851,18 @@ def test_dotted_overrides_are_the_tables_they_name() -> None:
     nested = load_scenario("a4-sheet", overrides={"noise": {"sigma_px": 0}, "control": {"lam": 0.2}})
     assert dotted.overrides == nested.overrides == (("noise.sigma_px", 0), ("control.lam", 0.2))
     assert (dotted.sigma_px, dotted.control.lam) == (nested.sigma_px, nested.control.lam) == (0, 0.2)
+
+
+def test_a_template_pickles_and_a_tracker_or_controller_says_it_cannot() -> None:
+    import copy
+    import pickle
+
+    back = pickle.loads(pickle.dumps(SHEET))
+    assert np.array_equal(back.rest, SHEET.rest) and np.array_equal(back.triangles, SHEET.triangles)
+    assert back.bending == SHEET.bending and np.array_equal(back.edges_b, SHEET.edges_b)
+    assert np.array_equal(copy.deepcopy(SHEET).rest, SHEET.rest)
+    tracker = _tracker()
+    for obj in (tracker, _controller()):
+        for how in (pickle.dumps, copy.copy, copy.deepcopy):  # copy.copy shared the core with the original
+            with pytest.raises(TypeError, match="cannot be pickled or copied; pickle what it was built from"):
+                how(obj)

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shapeservo import _core
+from shapeservo._uncopyable import Uncopyable
 from shapeservo._validate import MAX_COUNT, FloatArray, IntArray, id_array, integer, number, points, transforms
 from shapeservo.errors import InputError
 from shapeservo.template import Template
@@ -55,7 +56,7 @@ class ControlStep:
     snapped: bool
 
 
-class ShapeController:
+class ShapeController(Uncopyable):
     """Algorithm 2 lines 1-13: FSI, Procrustes target poses, (t, θu) error, saturation.
 
     Args:

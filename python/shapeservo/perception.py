@@ -157,9 +157,7 @@ def _id_map(spec: MarkerSpec | None, dictionary: str, n: int | None) -> np.ndarr
         ids = id_array(f"marker ids of {dictionary}", spec.marker_ids, size)
         lut[ids] = np.arange(len(ids))
     else:
-        m = size if n is None else integer("n_particles", n, 0)
-        if m > size:  # was cut to the dictionary's size without a word
-            raise InputError(f"n_particles = {m}: {dictionary} has {size} markers, one per particle at most")
+        m = size if n is None else min(integer("n_particles", n, 0), size)  # particles beyond: no marker
         lut[:m] = np.arange(m)
     return lut
 
@@ -169,7 +167,8 @@ class ArucoMatcher:
 
     Args:
         spec: the template's markers (dictionary and id mapping); or give ``dictionary`` (+ ``n_particles``)
-            for marker id k = particle k.
+            for marker id k = particle k (of a template of ``n_particles``; where it has more particles than
+            the dictionary has markers, those beyond carry none and are never matched).
         refine_win: half size of the cornerSubPix window, pixels.
     """
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from os import PathLike
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -39,6 +40,11 @@ class Template:
         rest = _points_or_raise(points)
         tri = None if triangles is None else _triangles(triangles)
         self._core = _core.TemplateCore(rest, tri, number("bending (beta)", bending))
+
+    def __reduce__(self) -> tuple[Callable[..., Template], tuple[FloatArray, IntArray, float]]:
+        """Pickled as its rest shape, mesh and β, rebuilt as :meth:`load` rebuilds a saved template (for
+        ``multiprocessing``, ``copy.deepcopy``)."""
+        return (_rebuilt, (self.rest, self.triangles, self.bending))
 
     @classmethod
     def grid(cls, rows: int, cols: int, width: float, height: float, *, bending: float = 1.0) -> Template:
@@ -152,6 +158,11 @@ class Template:
             return cls(data["rest"], data["triangles"], bending=bending)
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from exc
+
+
+def _rebuilt(rest: FloatArray, triangles: IntArray, bending: float) -> Template:
+    """A pickled :class:`Template` back."""
+    return Template(rest, triangles, bending=bending)
 
 
 def _points_or_raise(value: ArrayLike) -> FloatArray:

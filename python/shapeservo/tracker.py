@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shapeservo import _core, coarse
+from shapeservo._uncopyable import Uncopyable
 from shapeservo._validate import (
     MAX_COUNT,
     FloatArray,
@@ -115,7 +116,7 @@ class TrackResult:
         return self.refinement is not None and self.refinement.converged
 
 
-class ShapeTracker:
+class ShapeTracker(Uncopyable):
     """Improved Particle-SfT (Aranda et al. 2020, Algorithm 1).
 
     Each visible particle is pulled onto its line of sight (eq. 3), the
