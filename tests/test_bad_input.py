@@ -866,3 +866,22 @@ def test_a_template_pickles_and_a_tracker_or_controller_says_it_cannot() -> None
         for how in (pickle.dumps, copy.copy, copy.deepcopy):  # copy.copy shared the core with the original
             with pytest.raises(TypeError, match="cannot be pickled or copied; pickle what it was built from"):
                 how(obj)
+
+
+def test_lines_of_sight_outside_the_image_map_back_to_their_pixels_or_are_refused() -> None:
+    # OpenCV's 5 undistortion steps stopped anywhere outside the image: pixel 5000 came back as 322
+    K = [[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]]
+    mild = Camera(K, [0.1, -0.05, 0.0, 0.0, 0.01], (640, 480))
+    far = np.array([[5000.0, 240.0], [2000.0, -900.0], [-30.0, -20.0], [600.0, 400.0]])
+    assert np.abs(mild.project(mild.rays(far)) - far).max() < 0.01
+    fold = [-0.9, 0.0, 0.0, 0.0, 0.0]  # r -> r (1 - 0.9 r^2) turns back at r = 0.61, inside a 640 x 480 image
+    with pytest.raises(ShapeServoError, match=r"does not describe a 640 x 480 image: no line of sight reaches"):
+        Camera(K, fold, (640, 480))
+    with pytest.raises(
+        ShapeServoError, match=r"corners of the 640 x 480 image .* times as wide as without it, beyond \[1/4, 4\]"
+    ):
+        Camera(K, [1e9, 0.0, 0.0, 0.0, 0.0], (640, 480))  # shapes thousands of km away, tracked as "ok"
+    folding = Camera(K, fold)  # no image size: every pixel is checked
+    assert np.abs(folding.project(folding.rays([[500.0, 300.0]])) - [500.0, 300.0]).max() < 0.01
+    with pytest.raises(ShapeServoError, match=r"pixel 0 \[800\.0, 240\.0\] cannot be undistorted: the distortion"):
+        folding.rays([[800.0, 240.0]])

@@ -260,14 +260,14 @@ def calibrate(
             size = (gray.shape[1], gray.shape[0])
         elif size != (gray.shape[1], gray.shape[0]):
             raise InputError(f"image {name} is {gray.shape[1]} x {gray.shape[0]}, the first was {size}")
-        digest = hashlib.sha256(gray.tobytes()).hexdigest()
-        if digest in seen:
-            raise InputError(f"views {seen[digest]} and {name} are the same image: each view must show the board anew")
-        seen[digest] = name
         found = board.detect(gray)
         if found is None:
             rejected.append(name)
             continue
+        digest = hashlib.sha256(gray.tobytes()).hexdigest()
+        if digest in seen:
+            raise InputError(f"views {seen[digest]} and {name} are the same image: each view must show the board anew")
+        seen[digest] = name
         obj_pts.append(found[0].astype(np.float32))
         img_pts.append(found[1].astype(np.float32).reshape(-1, 1, 2))
         used.append(name)

@@ -21,6 +21,17 @@ FOCAL_RANGE_PX = (1e-3, 1e8)
 MAX_OFFSET_PX = 1e8
 #: With lens distortion, pixels farther than this from the principal point are refused.
 MAX_DISTORTED_OFFSET_PX = 1e5
+#: With lens distortion, a pixel whose line of sight, distorted again, lands farther than this from it is
+#: refused (the model has no inverse there).
+ROUND_TRIP_PX = 0.01
+#: The most a camera's distortion may change the angle of a line of sight at an image corner, either way
+#: (a strong wide-angle barrel distortion: about 1.5-2).
+MAX_CORNER_ANGLE_RATIO = 4.0
+
+
+def _below(corner: FloatArray, size: tuple[int, int]) -> bool:
+    """Whether the pixel ``corner`` (the largest u and v of some pixels) lies left of and above ``size``."""
+    return bool(corner[0] < size[0] and corner[1] < size[1])
 
 
 class Camera:
@@ -67,6 +78,33 @@ class Camera:
                 raise InputError(f"size must be (width, height) in pixels, got {size!r}")
             w = integer("size: image width", size[0], 1, 2**31 - 1)
             self.size = (w, integer("size: image height", size[1], 1, 2**31 - 1))
+            if self.dist is not None:
+                self._check_distortion_over_the_image()
+
+    def _check_distortion_over_the_image(self) -> None:
+        """Refuses distortion coefficients that do not describe this image: the model must map a line of sight
+        onto every corner (k1 = -0.9 turns back inside a 640 x 480 image at f = 600 px), and not change the
+        angle at a corner by more than :data:`MAX_CORNER_ANGLE_RATIO` (k1 = 1e9 squeezed the whole image into
+        0.1 deg: shapes thousands of kilometres away)."""
+        assert self.size is not None
+        w, h = self.size
+        corners = np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]])
+        try:
+            und = self.normalized(corners)
+        except InputError:
+            raise InputError(
+                f"distortion {self.dist.tolist() if self.dist is not None else None} does not describe a {w} x {h} "
+                "image: no line of sight reaches its corners (the model turns back inside the image)"
+            ) from None
+        seen = np.linalg.norm(corners @ self.K_inv[:2, :2].T + self.K_inv[:2, 2], axis=1)
+        ratio = np.linalg.norm(und, axis=1) / np.maximum(seen, 1e-12)
+        r = ratio[seen > 1e-9]  # a corner at the principal point has no angle to compare
+        if r.size and (r.max() > MAX_CORNER_ANGLE_RATIO or r.min() < 1 / MAX_CORNER_ANGLE_RATIO):
+            raise InputError(
+                f"distortion {self.dist.tolist() if self.dist is not None else None} makes the lines of sight "
+                f"through the corners of the {w} x {h} image {r.min():.3g} to {r.max():.3g} times as wide as "
+                f"without it, beyond [1/{MAX_CORNER_ANGLE_RATIO:g}, {MAX_CORNER_ANGLE_RATIO:g}]: not a lens calibration"
+            )
 
     @classmethod
     def pinhole(cls, f_px: float, width: int, height: int) -> Camera:
@@ -114,7 +152,38 @@ class Camera:
         bad = np.flatnonzero(~np.isfinite(und).all(axis=1))
         if bad.size:  # far outside the image, the distortion model has no inverse
             raise InputError(f"pixel {int(bad[0])} {px[bad[0]].tolist()} cannot be undistorted (too far outside)")
+        # Outside the image OpenCV's 5 fixed-point steps stop anywhere, and the model may fold over there (pixel
+        # 5000 of a 640-px image with k1 = 0.1 came back as 322): such pixels are distorted again and compared.
+        # Inside it they are not checked (a detection always is; the check costs 20 us a call of 80 pixels).
+        if self.size is None:
+            outside = np.arange(len(px))
+        elif len(px) == 0 or (px.min() >= 0 and _below(px.max(axis=0), self.size)):
+            outside = np.arange(0)  # the usual case, in two reductions (3 us for 80 pixels)
+        else:
+            outside = np.flatnonzero(((px < 0) | (px >= self.size)).any(axis=1))
+        if outside.size:
+            criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+            redo = cv2.undistortImagePoints(px[outside].reshape(-1, 1, 2), self.K, self.dist, criteria=criteria)
+            und[outside] = redo.reshape(-1, 2) @ self.K_inv[:2, :2].T + self.K_inv[:2, 2]
+            off = self._round_trip_px(und[outside], px[outside])
+            worst = int(np.argmax(off))
+            if not off[worst] <= ROUND_TRIP_PX:
+                i = int(outside[worst])
+                raise InputError(
+                    f"pixel {i} {px[i].tolist()} cannot be undistorted: the distortion model maps no line of sight "
+                    f"onto it (off by {off[worst]:.3g} px; it lies outside the region the calibration describes)"
+                )
         return und
+
+    def _round_trip_px(self, normalized: FloatArray, pixels: FloatArray) -> FloatArray:
+        """How far (px) the distorted projections of ``normalized`` lie from ``pixels``."""
+        import cv2
+
+        pts = np.column_stack([normalized, np.ones(len(normalized))]).reshape(-1, 1, 3)
+        with np.errstate(over="ignore", invalid="ignore"):
+            back, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
+            off: FloatArray = np.linalg.norm(back.reshape(-1, 2) - pixels, axis=1)
+        return np.where(np.isfinite(off), off, np.inf)
 
     def homogeneous(self, pixels: FloatArray) -> FloatArray:
         """Lines of sight (N, 3) through already validated float64 pixels (N, 2), not normalised:
