@@ -62,3 +62,25 @@ def test_the_verdict_sees_a_torn_folder(tmp_path: Path) -> None:
     (out / "shapes.png").unlink()
     assert "missing shapes.png" in kt.verdict(out)
     assert kt.verdict(tmp_path / "nothing") == "absent"
+
+
+def test_sigterm_ends_a_command_as_ctrl_c_does(tmp_path: Path) -> None:
+    # SIGTERM (a batch scheduler's time limit, `timeout`) ended the process at once and left the hidden
+    # temporary of the recording beside it
+    import signal
+    import subprocess
+    import time
+
+    rec = tmp_path / "out" / "run.rrd"
+    cmd = [sys.executable, "-m", "shapeservo", "simulate", "a4-sheet", "--iterations", "100000"]
+    cmd += ["--set", "tolerance_mm=1e-9", "--out", str(tmp_path / "out" / "run"), "--record", str(rec), "-q"]
+    child = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "out").glob(".run.rrd.tmp-*")) and time.monotonic() < deadline:
+        time.sleep(0.05)  # the recording is being written: the run has started
+    assert child.poll() is None, child.stderr.read() if child.stderr else ""
+    child.send_signal(signal.SIGTERM)
+    _, err = child.communicate(timeout=30)
+    assert child.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "shapeservo: terminated (SIGTERM)", err
+    assert list((tmp_path / "out").iterdir()) == [], "no output and no temporary left"

@@ -2,7 +2,7 @@
 
 Exit codes: 0 success; 1 a run that failed (did not converge, lost tracking, a
 run-time error); 2 bad input (a one-line ``shapeservo: error: ...`` on stderr,
-never a traceback); 130 interrupted by Ctrl-C.
+never a traceback); 130 interrupted by Ctrl-C; 143 ended by SIGTERM (outputs removed as on Ctrl-C).
 
 The ``shapeservo`` program is :func:`console`: :func:`main`, then an exit that skips the
 interpreter's teardown (:func:`exit_now`). Tests and scripts call :func:`main`, which returns.
@@ -14,6 +14,7 @@ import argparse
 import atexit
 import importlib
 import os
+import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -121,9 +122,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ShapeServoError as exc:
         print(f"shapeservo: error: {exc}", file=sys.stderr)
         return 1
+    except Terminated:
+        print("shapeservo: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("shapeservo: interrupted", file=sys.stderr)
         return 130
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a batch scheduler's time limit, ``timeout``) in the ``shapeservo`` program: raised
+    where the program is, so that every output being written is removed as on Ctrl-C (the default action
+    ended the process at once and left the temporaries of atomic outputs behind)."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
 
 
 def console() -> None:
@@ -133,7 +147,8 @@ def console() -> None:
 
     Pydantic plugins are off unless ``PYDANTIC_DISABLE_PLUGINS`` says otherwise: looking for them
     scans the entry points of every installed distribution (20 ms before a scenario can be
-    validated), and the scenario models are this package's own. OpenCV logs errors only unless
+    validated), and the scenario models are this package's own. SIGTERM ends a command as Ctrl-C does (outputs
+    removed; exit status 143). OpenCV logs errors only unless
     ``OPENCV_LOG_LEVEL`` says otherwise: its warnings (a camera index that does not open, an image
     it cannot decode) would print lines of their own beside the one that names the problem; for the
     same reason its FFmpeg backend logs only fatal errors unless ``OPENCV_FFMPEG_LOGLEVEL`` says
@@ -141,6 +156,7 @@ def console() -> None:
     os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL
+    signal.signal(signal.SIGTERM, _terminate)
     exit_now(main())
 
 
