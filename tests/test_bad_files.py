@@ -184,6 +184,10 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
     ("argv", "match"),
     [
         (["make-template", "--rows", "3", "--cols", "3", "--width", ".1", "--height", ".1", "--dpi", "0"], "dpi = 0"),
+        (
+            ["make-template", "--rows", "3", "--cols", "3", "--width", ".1", "--height", ".1", "--dpi", "1e6"],
+            "dpi = 1000000.0 is out of range: finite and > 0.0 and <= 4800.0",  # said ">= 0.0" above the top
+        ),
         (["make-template", "--rows", "100000", "--cols", "100000", "--width", ".1", "--height", ".1"], "at most 1000"),
         (
             ["make-template", "--rows", "4", "--cols", "5", "--width", ".2", "--height", ".14", "--marker-size", ".05"],
@@ -204,6 +208,7 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
     ],
     ids=[
         "dpi 0",
+        "dpi 1e6",
         "rows 100000",
         "overlapping markers",
         "sub-pixel markers",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -35,6 +36,19 @@ def test_camera_save_replaces_a_file_only_when_asked(tmp_path) -> None:
     assert np.allclose(Camera.load(tmp_path / "c.json").K, K_TRUE)
     Camera(K_TRUE * [[2], [2], [1]], None, SIZE).save(tmp_path / "c.json", overwrite=True)
     assert Camera.load(tmp_path / "c.json").K[0, 0] == 2 * K_TRUE[0, 0]
+
+
+def test_a_camera_yaml_that_does_not_parse_is_one_line_naming_where(tmp_path) -> None:
+    Camera(K_TRUE, None, SIZE).save(tmp_path / "c.yaml")
+    text = (tmp_path / "c.yaml").read_text()
+    (tmp_path / "tab.yaml").write_text(text.replace("rows:", "\trows:", 1))  # 3-6 lines of PyYAML's context
+    with pytest.raises(InputError) as info:
+        Camera.load(tmp_path / "tab.yaml")
+    assert "\n" not in str(info.value) and re.search(r"at line \d+, column \d+$", str(info.value)), info.value
+    wide = text.replace("rows: 3", "rows: 1", 1).replace("cols: 3", "cols: 9", 1)  # was reshaped to 3 x 3
+    (tmp_path / "wide.yaml").write_text(wide)
+    with pytest.raises(InputError, match=r"K must have shape \(3, 3\), got \(1, 9\)"):
+        Camera.load(tmp_path / "wide.yaml")
 
 
 def test_camera_yaml_is_opencv_readable(tmp_path):

@@ -189,3 +189,11 @@ def test_a_wrong_mode_is_written_with_a_warning(
     assert code == 0 and "shapeservo: warning: a median residual of" in out and "check --mode" in out
     code, out, _ = _run(tmp, [p.tolist() for p in poses], capsys)
     assert code == 0 and "warning" not in out
+
+
+def test_the_out_file_must_be_json(written: tuple[Path, list[np.ndarray]], capsys: pytest.CaptureFixture[str]) -> None:
+    tmp, poses = written  # --out he.yaml got JSON
+    (tmp / "p.json").write_text(json.dumps({"base_from_ee": [p.tolist() for p in poses]}))
+    args = [str(tmp / "views"), "--poses", str(tmp / "p.json"), "--camera", str(tmp / "camera.yaml")]
+    assert main(["calibrate-handeye", *args, "--out", str(tmp / "he.yaml")]) == 2
+    assert "--out " in capsys.readouterr().err and not (tmp / "he.yaml").exists()

@@ -68,8 +68,13 @@ def _read_yaml(text: str, path: Path) -> dict[str, Any]:
         text = text.split("\n", 1)[1] if "\n" in text else ""
     try:
         doc = yaml.load(text, Loader=_OpenCvLoader)
+    except yaml.MarkedYAMLError as exc:  # its text spans several lines (the context, a caret under the column)
+        mark = exc.problem_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise InputError(f"cannot parse camera file {path}: {exc.problem or exc.context}{where}") from exc
     except (yaml.YAMLError, RecursionError) as exc:
-        raise InputError(f"cannot parse camera file {path}: {exc}") from exc
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"cannot parse camera file {path}: {first}") from exc
     except InputError as exc:  # from _construct_matrix
         raise InputError(f"camera file {path}: {exc}") from exc
     if not isinstance(doc, dict):

@@ -101,10 +101,10 @@ def real(name: str, value: Any, lo: float | None = None, hi: float | None = None
     """``value`` as a finite Python float in [lo, hi] (``(lo, hi]`` with ``lo_open``); ints are welcome,
     bools, strings and non-finite numbers are not."""
     out = number(name, value)
-    if not math.isfinite(out) or (lo_open and lo is not None and out <= lo):
+    low = lo is not None and (out <= lo if lo_open else out < lo)
+    if not math.isfinite(out) or low or (hi is not None and out > hi):  # one wording for every bound
         bounds = ["finite", *_bounds(lo, hi, lo_open=lo_open)]
         raise InputError(f"{name} = {out} is out of range: {' and '.join(bounds)}")
-    _check_range(name, out, lo, hi)
     return out
 
 

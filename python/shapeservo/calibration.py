@@ -104,7 +104,7 @@ def load_camera(path: str | PathLike[str]) -> Camera:
         raise InputError(f"camera file {path} lacks the key(s) {', '.join(missing)}")
     try:
         K = np.asarray(values["camera_matrix"], dtype=np.float64)
-        if K.size == 9:
+        if K.ndim == 1 and K.size == 9:  # a flat list of nine (row by row); a (1, 9) matrix says it is not 3x3
             K = K.reshape(3, 3)
         dist = values.get("distortion_coefficients")
         dist = None if dist is None else np.asarray(dist, dtype=np.float64).reshape(-1)

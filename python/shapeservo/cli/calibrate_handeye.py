@@ -84,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo.perception import open_source
 
     marker, dictionary = charuco_options(args, marker=HANDEYE_MARKER)
+    if Path(args.out).suffix.lower() != ".json":  # the file is JSON whatever its name says
+        raise InputError(f"--out {args.out} must be a .json file")
     check_output(args.out, overwrite=args.overwrite, kind="file")
     if not Path(args.images).is_dir():
         raise InputError(f"images = {args.images!r} must be a folder of board images")
