@@ -335,7 +335,7 @@ def test_an_image_beyond_opencvs_pixel_limit_is_refused_in_one_line(
 ) -> None:
     # cv2.imread raised cv2.error (a traceback) from calibrate, track and calibrate-handeye
     huge = _huge_png(tmp_path / "huge.png")
-    code, err = _cli(["calibrate", str(huge), "--out", str(tmp_path / "cam.yaml")], capsys)
+    code, err = _cli(["calibrate", str(huge), "-q", "--out", str(tmp_path / "cam.yaml")], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert f"cannot read image {huge}: it claims more pixels than OpenCV decodes" in err
     folder, template, camera = _track_inputs(tmp_path, 3)

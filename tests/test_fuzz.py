@@ -558,7 +558,7 @@ def test_cli_demo(argv: list[str]) -> None:
     )
 )
 def test_cli_eval_tracking(argv: list[str]) -> None:
-    assert_refused(["eval-tracking", *argv])
+    assert_refused(["eval-tracking", "-q", *argv])
 
 
 @given(data=st.one_of(damaged(TEMPLATE_BYTES), st.binary(max_size=64)), beta=st.sampled_from(["0.4", "0", "nan", "x"]))
@@ -585,7 +585,7 @@ def test_cli_calibrate(image: bytes, argv: list[str], tmp_path_factory: pytest.T
     (d / "v.png").write_bytes(image)
     if "--out" not in argv:
         argv = [*argv, "--out", str(d / "cam.yaml")]
-    assert_refused(["calibrate", str(d / "v.png"), *argv])
+    assert_refused(["calibrate", str(d / "v.png"), "-q", *argv])
 
 
 @given(

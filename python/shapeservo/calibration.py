@@ -226,9 +226,16 @@ class Calibration:
 
 
 def calibrate(
-    images: Sequence[str | Path | ArrayLike], board: Board, *, names: Sequence[str] | None = None, free_k3: bool = False
+    images: Sequence[str | Path | ArrayLike],
+    board: Board,
+    *,
+    names: Sequence[str] | None = None,
+    free_k3: bool = False,
+    progress: bool = False,
 ) -> Calibration:
     """Calibrates from views of the board (arrays or image paths); views without the board are refused.
+    ``progress``: a progress bar (tqdm, on stderr) over the views (finding the board in a large image
+    where it is not takes seconds).
 
     The model is OpenCV's with k1, k2, p1, p2; k3 (the r^6 term) stays 0 unless ``free_k3``: a handful of
     views barely constrains it, and a freed k3 fits noise (k3 = 30 on distortion-free synthetic views,
@@ -247,7 +254,12 @@ def calibrate(
     size: tuple[int, int] | None = None
     if len(names) != len(images):
         raise InputError(f"names has {len(names)} entries for {len(images)} images: give one name per image")
-    for name, item in zip(names, images, strict=True):
+    from tqdm import tqdm
+
+    pairs = tqdm(
+        zip(names, images, strict=True), total=len(names), desc="finding the board", unit="view", disable=not progress
+    )
+    for name, item in pairs:
         img: ArrayLike | None
         if isinstance(item, (str, Path)):
             if not Path(item).is_file():  # before OpenCV, which would also log a warning of its own

@@ -294,8 +294,11 @@ def eval_tracking_matches(
     seed: int = 0,
     max_curvature: float = 8.0,
     noise_sigma: float = 2.0,
+    progress: bool = False,
 ) -> MatchCountReport:
     """Tracking accuracy and speed against the number of matches on a rendered bend sequence (Fig. 4).
+
+    ``progress``: progress bars (tqdm, on stderr) for the rendering and for the tracking.
 
     The benchmark sheet of :func:`eval_tracking` (10 x 8 A4, bent from flat to ``max_curvature``) is
     rendered with its printed markers (the two gripped patches hidden by occluders, image noise
@@ -316,8 +319,10 @@ def eval_tracking_matches(
     camera = default_camera()
     view = RenderedView(seq.template, camera, list(seq.patches), reference_shape=seq.shapes[0], noise_sigma=noise_sigma)
     rng = np.random.default_rng(seed)
+    from tqdm import tqdm
+
     dets, t_render, t_det, det_err = [], [], [], []
-    for truth in seq.shapes:
+    for truth in tqdm(seq.shapes, desc="rendering and detecting", unit="frame", disable=not progress):
         t0 = time.perf_counter()
         img = view.image(truth, rng)
         t1 = time.perf_counter()
@@ -329,6 +334,7 @@ def eval_tracking_matches(
             det_err.append(np.linalg.norm(res.pixels - camera.project(truth)[res.ids], axis=1))
     known = seq.patches.ravel()
     rows = []
+    bar = tqdm(total=len(cs) * draws, desc="tracking", unit="draw", disable=not progress)
     for c in cs:
         rms, ms, used = [], [], []
         for d in range(draws):
@@ -346,6 +352,7 @@ def eval_tracking_matches(
                 per.append(rmse(result.shape, truth) * 1e3)
                 used.append(k)
             rms.append(per)
+            bar.update()
         r = np.asarray(rms)
         rows.append(
             MatchCountRow(
@@ -359,6 +366,7 @@ def eval_tracking_matches(
             )
         )
     n_det = [len(i) for i, _ in dets]
+    bar.close()
     return MatchCountReport(
         rows=rows,
         frames=frames,

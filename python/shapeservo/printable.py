@@ -14,6 +14,7 @@ image columns follow the template's x axis and rows its y axis.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -30,6 +31,8 @@ from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, int
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
+#: Above this many pixels (the template's area at the dpi) ``make_template(progress=True)`` says what it does.
+BIG_SHEET_PX = 2e7
 #: The most markers (particles) a printable sheet may have: the size of the largest 4x4 dictionary.
 MAX_MARKERS = 1000
 #: The highest resolution of the printable PNG, dots per inch.
@@ -269,8 +272,11 @@ def make_template(
     dpi: float = 300.0,
     bending: float = 1.0,
     overwrite: bool = False,
+    progress: bool = False,
 ) -> dict[str, Path]:
     """Writes NAME.npz, NAME.json, NAME.png (at ``dpi``) and NAME.pdf (true scale) for a grid template.
+    ``progress``: says on stderr what it is doing while it renders and writes a sheet of more than
+    :data:`BIG_SHEET_PX` pixels (100 Mpx take a minute).
 
     At most :data:`MAX_MARKERS` particles (rows x cols; checked before anything is allocated) and
     ``dpi`` in (0, :data:`MAX_DPI`]. Every file is written atomically, the NPZ last; existing files are
@@ -312,7 +318,13 @@ def make_template(
             f"marker_size = {size:.3g} m is {size * ppm:.2g} px at {dpi:g} dpi, fewer than the marker's {cells} "
             "cells: its bits cannot be drawn; give a larger sheet or marker, or more dpi"
         )
+    big = width * height * ppm**2 > BIG_SHEET_PX  # seconds of work: say what it is doing
+    say = (lambda what: print(f"make-template: {what} ...", file=sys.stderr, flush=True)) if progress and big else None
+    if say is not None:
+        say(f"rendering {r * c} markers at {dpi:g} dpi")
     img, layout = render_sheet(template, spec, ppm)
+    if say is not None:
+        say(f"writing the {img.shape[1]} x {img.shape[0]} px sheet as PNG and PDF")
     # All four or none: each goes to a temporary beside it and they are renamed into place together
     # when every one is written (the NPZ last: a template that loads always has its side file), so a
     # failed write (a full disk) leaves no sheet without its template.

@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--free-k3", action="store_true", help="fit the r^6 distortion term k3 too (default: k3 = 0; see calibrate())"
     )
     add_output(p, "camera file (.yaml, .yml, .xml or .json)", required=True)
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     marker, dictionary = charuco_options(args, marker=None)
     check_output(args.out, overwrite=args.overwrite, kind="file")
     board = Board(args.board, args.cols, args.rows, args.square, marker, dictionary)
-    result = calibrate(args.images, board, names=args.images, free_k3=args.free_k3)
+    result = calibrate(args.images, board, names=args.images, free_k3=args.free_k3, progress=not args.quiet)
     for name in result.rejected:
         print(f"shapeservo: warning: board not found in {name}; view refused", file=sys.stderr)
     save_camera(result.camera, args.out, rms=result.rms, overwrite=args.overwrite)

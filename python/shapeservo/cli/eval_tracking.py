@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--curvature", type=float, default=8.0, help="final curvature, 1/m")
     p.add_argument("--seed", type=int, default=0, help="random seed of the matches and noise")
     add_output(p, "folder: writes eval_tracking.json and eval_tracking.png (written when the run ends)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
 #: what --out holds; --overwrite replaces only a folder of these
@@ -33,7 +34,12 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         check_output(args.out, overwrite=args.overwrite, outputs=_FILES)
     report = eval_tracking_matches(
-        frames=args.frames, counts=counts, draws=args.draws, seed=args.seed, max_curvature=args.curvature
+        frames=args.frames,
+        counts=counts,
+        draws=args.draws,
+        seed=args.seed,
+        max_curvature=args.curvature,
+        progress=not args.quiet,
     )
     print(report.table())
     if args.out:

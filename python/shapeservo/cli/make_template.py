@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--beta", type=float, default=1.0, help="bending strength stored in the template")
     p.add_argument("--out", required=True, help="NAME: writes NAME.npz, NAME.json, NAME.png, NAME.pdf")
     p.add_argument("--overwrite", action="store_true", help="replace existing NAME.* files (refused otherwise)")
+    p.add_argument("-q", "--quiet", action="store_true", help="say nothing while a large sheet is rendered")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
         dpi=args.dpi,
         bending=args.beta,
         overwrite=args.overwrite,
+        progress=not args.quiet,
     )
     for what, path in out.items():
         print(f"wrote {what}: {path}")
