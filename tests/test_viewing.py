@@ -370,6 +370,16 @@ def test_view_without_a_display_says_so_in_one_line(
     assert not out.exists()
 
 
+def test_view_of_a_recording_without_a_display_says_so_in_one_line(
+    recorded: tuple[Path, dict], monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)  # the viewer printed 4 log lines and a winit error
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(recorded[0] / "run.rrd")]) == 1
+    err = capsys.readouterr().err
+    assert "needs a display" in err and "--web" in err and err.count("\n") == 1, err
+
+
 def test_images_mode_records_the_rendered_camera_image(tmp_path: Path) -> None:
     rrd = tmp_path / "img.rrd"
     _, result = _simulate(tmp_path, "--perception", "images", "--record", str(rrd))

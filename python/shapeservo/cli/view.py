@@ -25,11 +25,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from shapeservo.viz.server import check_port, check_recording, serve_web, stop, web_url
+    from shapeservo.errors import RunError
+    from shapeservo.viz.server import check_display, check_port, check_recording, serve_web, stop, web_url
 
     if not args.web:
         refuse_given(args, ("--port", "--grpc-port"), "for --web only (the native viewer opens no port)")
-        return subprocess.call([sys.executable, "-m", "rerun", str(check_recording(args.recording))])
+        path = check_recording(args.recording)
+        try:  # without a display the viewer printed its log and a winit error, then exited 1
+            check_display()
+        except RunError as exc:
+            raise RunError(f"{exc}; serve it to a browser instead: shapeservo view {path} --web") from exc
+        return subprocess.call([sys.executable, "-m", "rerun", str(path)])
     path = check_recording(args.recording)
     port = WEB_PORT if args.port is None else args.port
     grpc_port = GRPC_PORT if args.grpc_port is None else args.grpc_port
