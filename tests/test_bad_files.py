@@ -197,6 +197,10 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
             ["make-template", "--rows", "10", "--cols", "10", "--width", "1e-6", "--height", "1e-6"],
             "marker_size = 7.22e-08 m is 0.00085 px at 300 dpi, fewer than the marker's 6 cells",
         ),
+        (
+            ["make-template", "--rows", "2", "--cols", "2", "--width", ".001", "--height", ".001"],
+            "markers are found in the sheet's own image at 300 dpi (1.3 px per marker cell)",  # 1 of 4 was written
+        ),
         (["demo", "--frames", "0"], "frames = 0 is out of range"),
         (["demo", "--sigma", "-1"], "sigma_px = -1.0 is out of range"),
         (["demo", "--sigma", "nan"], "sigma_px = nan is out of range"),
@@ -212,6 +216,7 @@ def test_bad_sft_dataset(tmp_path: Path, override: dict[str, object], match: str
         "rows 100000",
         "overlapping markers",
         "sub-pixel markers",
+        "undetectable markers",
         "frames 0",
         "sigma -1",
         "sigma nan",

@@ -31,6 +31,8 @@ from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, int
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
+#: Below this many pixels per marker cell ``make_template`` detects the markers in its own image first.
+CHECKED_BELOW_PX_PER_CELL = 5.0
 #: Above this many pixels (the template's area at the dpi) ``make_template(progress=True)`` says what it does.
 BIG_SHEET_PX = 2e7
 #: The most markers (particles) a printable sheet may have: the size of the largest 4x4 dictionary.
@@ -323,6 +325,8 @@ def make_template(
     if say is not None:
         say(f"rendering {r * c} markers at {dpi:g} dpi")
     img, layout = render_sheet(template, spec, ppm)
+    if size * ppm / cells < CHECKED_BELOW_PX_PER_CELL:  # a sheet whose own image hides markers is refused
+        _check_detectable(img, spec, dpi, size * ppm / cells)
     if say is not None:
         say(f"writing the {img.shape[1]} x {img.shape[0]} px sheet as PNG and PDF")
     # All four or none: each goes to a temporary beside it and they are renamed into place together
@@ -340,6 +344,20 @@ def make_template(
             with write_errors_name(paths[key]):
                 write(tmp)
     return paths
+
+
+def _check_detectable(img: np.ndarray, spec: MarkerSpec, dpi: float, px_per_cell: float) -> None:
+    """Refuses a sheet on which ArUco does not find every marker in its own rendered image: a camera can
+    only do worse (a 2 x 2 sheet of 0.65 mm markers at 300 dpi: 1 of 4 found, 1.3 px per cell)."""
+    from shapeservo.perception import ArucoMatcher
+
+    found = ArucoMatcher(spec).match(img).n_seen
+    if found < len(spec.marker_ids):
+        raise InputError(
+            f"only {found} of the {len(spec.marker_ids)} markers are found in the sheet's own image at {dpi:g} dpi "
+            f"({px_per_cell:.2g} px per marker cell): give larger markers (--marker-size, or a larger sheet) or "
+            "more --dpi"
+        )
 
 
 def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:
