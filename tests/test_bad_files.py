@@ -429,6 +429,15 @@ def test_track_with_a_camera_file_of_another_image_size_fails_at_the_first_frame
     assert not (tmp_path / "s.npz").exists()
 
 
+def test_track_refuses_a_fifo_as_its_source(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _, template, camera = _track_inputs(tmp_path, 0)
+    fifo = tmp_path / "frames.fifo"
+    os.mkfifo(fifo)  # `track` blocked on it forever, printing nothing
+    argv = ["track", str(fifo), "--template", str(template), "--camera", str(camera), "-q"]
+    code, err = _cli([*argv, "--out", str(tmp_path / "s.npz")], capsys)
+    assert code == 2 and "is not a regular file, a folder, a camera index or a URL" in err, err
+
+
 def test_track_says_when_a_video_gives_fewer_frames_than_it_declares(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

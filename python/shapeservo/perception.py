@@ -540,6 +540,8 @@ def open_source(source: str | int | os.PathLike[str]) -> Iterator[tuple[str, Mat
         return ((p.name, _read_or_none(p)) for p in files)
     if not path.exists():
         raise InputError(f"source {path} does not exist")
+    if not path.is_file():  # a FIFO or a device: OpenCV would wait on it forever
+        raise InputError(f"source {path} is not a regular file, a folder, a camera index or a URL")
     if path.suffix.lower() in _IMAGE_EXT:
         return iter([(path.name, read_gray(path))])
     cap = cv2.VideoCapture(str(path))
