@@ -619,6 +619,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         lambda: Camera([[600, 0, 320], [0, 600, 240], [1e-9, 0, 1]]),
         r"last row \[0, 0, 1\]",
     ),
+    (
+        "initialize on one pixel",
+        lambda: _tracker().initialize(np.tile([[300.0, 200.0]], (N, 1)), IDS),
+        r"0 of the 80 visible particles have a finite maximum depth",  # read "fewer than 3 particles"
+    ),
     # ---- simulate
     ("simulate iterations 2.7", lambda: simulate("a4-sheet", iterations=2.7), "iterations must be an integer"),
     ("simulate iterations True", lambda: simulate("a4-sheet", iterations=True), "iterations must be an integer"),

@@ -125,6 +125,7 @@ pub fn max_depth_start(rest: &[Vec3], obs: &Observations, known: &KnownPoints) -
             placed.push((i, li * depth));
         }
     }
+    let bounded = placed.len();
     let mut is_known = vec![false; rest.len()];
     known.ids().iter().for_each(|&k| is_known[k] = true);
     placed.retain(|&(i, _)| !is_known[i]);
@@ -132,9 +133,13 @@ pub fn max_depth_start(rest: &[Vec3], obs: &Observations, known: &KnownPoints) -
     let source: Vec<Vec3> = placed.iter().map(|&(i, _)| rest[i]).collect();
     let target: Vec<Vec3> = placed.iter().map(|&(_, p)| p).collect();
     let pose = rigid_fit(&source, &target).map_err(|why| {
+        // 80 matches on one pixel read "fewer than 3 particles": say how many had a depth bound
         Error::Underdetermined(format!(
-            "from-scratch inference needs at least 3 visible or known particles that are not on one line ({})",
-            why.describe()
+            "from-scratch inference needs at least 3 visible or known particles that are not on one line ({}; \
+             {bounded} of the {} visible particles have a finite maximum depth: lines of sight that coincide \
+             bound none)",
+            why.describe(),
+            ids.len()
         ))
     })?;
     let mut shape: Vec<Vec3> = rest.iter().map(|p| pose * nalgebra::Point3::from(*p)).map(|p| p.coords).collect();
