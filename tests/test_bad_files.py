@@ -351,6 +351,19 @@ def test_an_image_beyond_opencvs_pixel_limit_is_refused_in_one_line(
     assert "f1.png: it claims more pixels than OpenCV decodes" in caplog.text
 
 
+def test_a_truncated_jpeg_is_refused_not_read_with_its_rest_grey(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import cv2
+
+    full = tmp_path / "full.jpg"
+    cv2.imwrite(str(full), np.random.default_rng(0).integers(0, 255, (480, 640), dtype=np.uint8))
+    cut = tmp_path / "cut.jpg"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])  # was a calibration view, its bottom grey
+    code, err = _cli(["calibrate", str(cut), "-q", "--out", str(tmp_path / "cam.yaml")], capsys)
+    assert code == 2 and f"cannot read image {cut}: the JPEG is truncated" in err, err
+
+
 def test_handeye_names_an_unreadable_image_instead_of_dropping_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

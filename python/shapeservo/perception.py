@@ -66,6 +66,9 @@ def read_gray(path: str | Path) -> UInt8Array:
     """The image file ``path`` as 8-bit grayscale; an :class:`InputError` naming the file where OpenCV
     cannot read it (not an image, truncated, or more pixels than OpenCV decodes: ``CV_IO_MAX_IMAGE_PIXELS``,
     2^30 by default, which it raises as ``cv2.error`` from inside ``imread``)."""
+    if Path(path).suffix.lower() in (".jpg", ".jpeg") and not _jpeg_ends(Path(path)):
+        # libjpeg decodes a truncated file, greys the rest and only prints "Premature end of JPEG file"
+        raise InputError(f"cannot read image {path}: the JPEG is truncated (no end-of-image marker)")
     try:
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     except cv2.error as exc:
@@ -75,6 +78,17 @@ def read_gray(path: str | Path) -> UInt8Array:
     if img is None:
         raise InputError(f"cannot read image {path}: not an image OpenCV can decode, or truncated")
     return np.asarray(img, dtype=np.uint8)  # IMREAD_GRAYSCALE gives 8 bits: no copy
+
+
+def _jpeg_ends(path: Path) -> bool:
+    """Whether the JPEG file ends with its end-of-image marker (FF D9), padding after it allowed."""
+    try:
+        with path.open("rb") as fh:
+            fh.seek(max(0, path.stat().st_size - 4096))
+            tail = fh.read()
+    except OSError:
+        return True  # imread reports what it cannot read
+    return b"\xff\xd9" in tail
 
 
 def _read_or_none(path: Path) -> UInt8Array | None:
