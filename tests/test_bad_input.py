@@ -620,6 +620,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         r"last row \[0, 0, 1\]",
     ),
     (
+        "scenario name with a path",
+        lambda: load_scenario("a4-sheet", overrides={"name": "../../../x"}),  # wrote runs/../../../x-seed0
+        r"name = '\.\./\.\./\.\./x' must be 1-64 letters, digits, '_', '-' or '\.' \(not first\)",
+    ),
+    (
         "initialize on one pixel",
         lambda: _tracker().initialize(np.tile([[300.0, 200.0]], (N, 1)), IDS),
         r"0 of the 80 visible particles have a finite maximum depth",  # read "fewer than 3 particles"

@@ -454,3 +454,28 @@ def test_crash_and_timeout_are_recorded_and_the_sweep_goes_on(tmp_path) -> None:
         assert line["set.iterations"] == "10" and line["folder"] == f"runs/iterations=10/seed-{seed}"
         assert (line["final_max_servo_error_mm"] == "") == (block["reason"] in ("crash", "timeout"))
         assert line["varied.attempt"] == ""  # no [vary]
+
+
+def test_a_long_value_gives_a_short_folder_name() -> None:
+    # a 300-letter description made a 315-byte folder name: ENAMETOOLONG after the other runs had started
+    (combo,) = combinations([parse_set('description="' + "d" * 300 + '"')])
+    assert len(combo.name) <= 160 and combo.name.startswith("description=_dddd")
+    (other,) = combinations([parse_set('description="' + "d" * 299 + 'e"')])
+    assert other.name != combo.name  # the hash of the whole value tells them apart
+
+
+def test_the_fingerprint_covers_the_goal_file_a_scenario_names(tmp_path: Path) -> None:
+    # a goal.npz replaced between two runs of a sweep had its runs pooled with the earlier ones
+    from importlib import resources
+
+    from shapeservo.sweep.spec import read_scenario
+
+    text = (resources.files("shapeservo") / "scenarios" / "a4-sheet.toml").read_text()
+    text = text[: text.index("[desired]")] + '[desired]\nshape = "goal.npz"\n'
+    (tmp_path / "goal.toml").write_text(text)
+    np.savez(tmp_path / "goal.npz", shape=np.zeros((64, 3)))
+    first = read_scenario(tmp_path / "goal.toml").fingerprint
+    (tmp_path / "goal.toml").write_text("# a comment changes nothing\n" + text)
+    assert read_scenario(tmp_path / "goal.toml").fingerprint == first
+    np.savez(tmp_path / "goal.npz", shape=np.ones((64, 3)))
+    assert read_scenario(tmp_path / "goal.toml").fingerprint != first

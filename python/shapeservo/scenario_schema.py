@@ -9,6 +9,7 @@ count, names, overlaps) are done where the :class:`~shapeservo.scenario.Scenario
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -313,10 +314,22 @@ class VaryTable(_Table):
         return b
 
 
+def _file_name_safe(name: str) -> str:
+    if not re.fullmatch(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,63}", name):
+        raise ValueError(
+            "must be 1-64 letters, digits, '_', '-' or '.' (not first): it names the output folder runs/NAME-seedN"
+        )
+    return name
+
+
+#: A scenario's name: it names the default output folder (runs/NAME-seedN), so no separators, no "..".
+ScenarioName = Annotated[str, AfterValidator(_file_name_safe)]
+
+
 class ScenarioFile(_Table):
     """The whole file: top-level keys and every table."""
 
-    name: str
+    name: ScenarioName
     description: str = ""
     iterations: Annotated[int, Field(ge=1, le=MAX_ITERATIONS)] = 300
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0

@@ -121,6 +121,10 @@ class SetSpec:
     values: tuple[Any, ...]
 
 
+#: The longest combination folder name: a long one keeps its start and gets a hash of the whole.
+MAX_NAME = 160
+
+
 def parse_set(text: str, *, reserved: Mapping[str, str] = _RESERVED) -> SetSpec:
     """``"control.lam=0.2,0.3"`` -> ``SetSpec("control.lam", (0.2, 0.3))``; ``reserved`` keys are refused."""
     key, sep, rhs = str(text).partition("=")
@@ -175,6 +179,8 @@ class Combination:
         """The folder name under ``runs/``: the label made file-name safe (a short hash added if that changed it)."""
         raw = "__".join(f"{k}={_toml_text(v)}" for k, v in self.assignments) or "default"
         safe = _SAFE.sub("_", raw)
+        if len(safe) > MAX_NAME:  # a file name has at most 255 bytes (a 300-letter value: ENAMETOOLONG mid-sweep)
+            safe = safe[: MAX_NAME - 9]
         if safe != raw:
             safe += "-" + hashlib.sha256(raw.encode()).hexdigest()[:8]
         return safe
@@ -220,9 +226,19 @@ class ScenarioSource:
 
     @property
     def fingerprint(self) -> str:
-        """sha256 of the document (keys sorted): changes when any value does, not with comments or layout."""
-        text = json.dumps(self.document, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()
+        """sha256 of the document (keys sorted) and of the files it names (``[desired] shape``): changes when
+        any value or such a file does, not with comments or layout (a goal file replaced between two runs
+        of a sweep had its runs pooled with the earlier ones)."""
+        digest = hashlib.sha256(json.dumps(self.document, sort_keys=True, default=str).encode())
+        desired = self.document.get("desired")
+        shape = desired.get("shape") if isinstance(desired, Mapping) else None
+        if isinstance(shape, str):
+            base = Path(self.source).parent if Path(self.source).is_file() else Path()
+            try:
+                digest.update(hashlib.sha256((base / shape).read_bytes()).digest())
+            except OSError:  # the scenario's own check names the missing file
+                digest.update(b"missing")
+        return digest.hexdigest()
 
     def leaf_keys(self) -> list[str]:
         """The dotted keys of every value in the document's tables (arrays of tables such as ``[[arms]]`` excluded)."""
