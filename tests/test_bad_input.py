@@ -625,6 +625,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         r"name = '\.\./\.\./\.\./x' must be 1-64 letters, digits, '_', '-' or '\.' \(not first\)",
     ),
     (
+        "noise.matches beyond the particles",
+        lambda: load_scenario("a4-sheet", overrides={"noise.matches": [1, 10**12]}),  # every frame gave 64
+        r"noise\.matches = \[1, 1000000000000\]: at most 64 matches per frame",
+    ),
+    (
         "initialize on one pixel",
         lambda: _tracker().initialize(np.tile([[300.0, 200.0]], (N, 1)), IDS),
         r"0 of the 80 visible particles have a finite maximum depth",  # read "fewer than 3 particles"

@@ -324,6 +324,15 @@ ARM_LIMITS = "velocity = [0.96, 0.96, 1.117, 1.117, 1.78, 1.6055, 1.6055]"
         ({"frame_timeout_s = 0.5": 'frame_timeout_s = 0.5\nhandeye = "a4.toml"'}, r"camera\.handeye = .*a4\.toml"),
         ({"loop_rate_hz = 10.0": "loop_rate_hz = 10.0\nspeed = 3"}, r"unknown key speed = 3"),
         ({"deadline_s = 0.1": "deadline_s = 0.5"}, r"links\[0\]\.deadline_s = 0\.5 must be <= the loop period"),
+        (  # a ValueError traceback from the loop's random draw
+            {"matches = [1, 10]": "matches = [10, 1]"},
+            r"camera\.matches = \[10, 1\].*must be \[min, max\] with min <= max",
+        ),
+        (  # cut to the particle count without a word
+            {"matches = [1, 10]": "matches = [1, 100000]"},
+            r"camera\.matches = \[1, 100000\]: at most 64 matches per frame",
+        ),
+        ({"loop_rate_hz = 10.0": "loop_rate_hz = 1e-300"}, r"loop_rate_hz = 1e-300"),  # overflowed time.sleep
     ],
 )
 def test_bad_cell_files_are_refused_before_any_robot_moves(

@@ -163,6 +163,8 @@ def test_refused_value_names_the_combination(tmp_path) -> None:
         ({"workers": "2"}, "workers must be an integer, got '2'"),  # a TypeError from '<'
         ({"timeout_s": "5"}, "timeout_s must be a number of seconds, got '5'"),
         ({"sets": "iterations=5"}, "sets must be a list of KEY=VALUE strings"),  # read letter by letter
+        ({"workers": 10**11}, r"workers = 100000000000 is out of range: >= 1 and <= 1024"),  # a C int overflowed
+        ({"timeout_s": float("inf")}, r"timeout = inf s is out of range"),  # every run a "crash"
     ],
 )
 def test_arguments_of_the_wrong_type_are_refused(tmp_path, kwargs: dict[str, Any], match: str) -> None:

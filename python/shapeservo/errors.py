@@ -27,6 +27,7 @@ __all__ = [
     "RunError",
     "SafetyStopError",
     "ShapeServoError",
+    "Terminated",
     "TrackerBusyError",
     "TrackingDivergedError",
     "TrackingLostError",
@@ -95,3 +96,10 @@ class OutOfMemoryError(RunError, MemoryError):
 
 class CameraError(RunError):
     """A camera stopped delivering frames, or a frame came later than its deadline."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a batch scheduler's time limit, ``timeout``) in the ``shapeservo`` program or a
+    sweep: raised where the program is, so that every output being written is removed as on Ctrl-C (the
+    default action ended the process at once and left the temporaries of atomic outputs behind). Not a
+    ShapeServoError: a ``KeyboardInterrupt``, which the command line reports with exit status 143."""

@@ -466,6 +466,10 @@ def parse_scenario(data: dict[str, Any], *, source: str = "", base_dir: str | Pa
     """
     f = validate(data)
     tmpl = _template(f)
+    if f.noise.matches[1] > tmpl.n:  # was cut to the particle count without a word
+        raise InputError(
+            f"noise.matches = {f.noise.matches}: at most {tmpl.n} matches per frame (the template's particles)"
+        )
     arms, fixed = _patches(f, tmpl)
     goal = None
     if f.desired.shape is not None:

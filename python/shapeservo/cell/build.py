@@ -197,6 +197,10 @@ def _cameras(
     cam = spec.camera
     rng = np.random.default_rng(spec.seed)
     matches = None if cam.matches is None else (cam.matches[0], cam.matches[1])
+    if matches is not None and matches[1] > setup.model_template.n:  # was cut to the particle count without a word
+        raise InputError(
+            f"camera.matches = {list(matches)}: at most {setup.model_template.n} matches per frame (the particles)"
+        )
     if cam.source == "sim":
         if sim is None:
             raise InputError("camera.source = 'sim' needs the simulated robot: a link with address = 'sim'")

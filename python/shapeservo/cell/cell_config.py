@@ -39,7 +39,7 @@ import sys
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from shapeservo._schema_errors import describe
 from shapeservo.errors import InputError
@@ -59,6 +59,12 @@ Positive = Annotated[float, Field(gt=0.0)]
 Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
 
 
+#: The slowest loop a cell runs (one iteration per 1,000 s) and the most matches a camera frame may give.
+MIN_LOOP_RATE_HZ = 1e-3
+MAX_MATCHES = 1_000_000
+MatchCount = Annotated[int, Field(ge=1, le=MAX_MATCHES)]
+
+
 class _Table(BaseModel):
     model_config = _STRICT
 
@@ -68,8 +74,17 @@ class CameraTable(_Table):
     intrinsics: str | None = None
     handeye: str | None = None
     frame_timeout_s: Positive = 0.5
-    matches: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=2)] | None = None
+    matches: Annotated[list[Annotated[int, Field(ge=1, le=MAX_MATCHES)]], Field(min_length=2, max_length=2)] | None = (
+        None
+    )
     jitter_px: Annotated[float, Field(ge=0.0)] = 0.0
+
+    @field_validator("matches")
+    @classmethod
+    def _order(cls, m: list[int] | None) -> list[int] | None:
+        if m is not None and m[0] > m[1]:  # drew from an empty range: a ValueError traceback in the loop
+            raise ValueError("must be [min, max] with min <= max")
+        return m
 
 
 class DesiredTable(_Table):
@@ -104,7 +119,7 @@ class CellFile(_Table):
     name: Name
     description: str = ""
     scenario: str
-    loop_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)]
+    loop_rate_hz: Annotated[float, Field(ge=MIN_LOOP_RATE_HZ, le=1000.0)]  # 1e-300 overflowed time.sleep
     iterations: Annotated[int, Field(ge=1, le=10_000_000)] | None = None
     seed: Annotated[int, Field(ge=0)] = 0
     max_lost_frames: Annotated[int, Field(ge=0, le=1000)] = 5

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
-from shapeservo.errors import InputError, ShapeServoError
+from shapeservo.errors import InputError, ShapeServoError, Terminated
 
 __all__ = ["COMMANDS", "build_parser", "console", "exit_now", "main"]
 
@@ -128,12 +128,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("shapeservo: interrupted", file=sys.stderr)
         return 130
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (``kill``, a batch scheduler's time limit, ``timeout``) in the ``shapeservo`` program: raised
-    where the program is, so that every output being written is removed as on Ctrl-C (the default action
-    ended the process at once and left the temporaries of atomic outputs behind)."""
 
 
 def _terminate(signum: int, frame: object) -> None:

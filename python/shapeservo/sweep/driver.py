@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from shapeservo._io import atomic_file, json_clean, write_json
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, Terminated
 from shapeservo.sweep.resume import OUTPUTS, finished_summary, write_manifest
 from shapeservo.sweep.spec import (
     MAX_RUNS,
@@ -43,6 +43,11 @@ if TYPE_CHECKING:
     from shapeservo.sweep.run import RunFn, RunSpec
 
 __all__ = ["plan", "sweep"]
+
+
+#: The most worker processes and the longest time limit of a run a sweep takes (a C int and a timer overflowed).
+MAX_WORKERS = 1024
+MAX_TIMEOUT_S = 1e7
 
 
 def plan(
@@ -154,7 +159,7 @@ def _sigterm_stops() -> Iterator[None]:
         return
 
     def stop(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        raise Terminated
 
     previous = signal.signal(signal.SIGTERM, stop)
     try:
@@ -273,10 +278,12 @@ def sweep(
     """
     if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float)):
         raise InputError(f"timeout_s must be a number of seconds, got {timeout_s!r} ({type(timeout_s).__name__})")
-    if timeout_s is not None and not timeout_s > 0:
-        raise InputError(f"timeout = {timeout_s} s must be > 0")
-    if workers is not None and whole("workers", workers) < 1:
-        raise InputError(f"workers = {workers} must be >= 1")
+    if timeout_s is not None and not 0 < timeout_s <= MAX_TIMEOUT_S:  # inf overflowed the run's alarm: "crash"
+        raise InputError(
+            f"timeout = {timeout_s} s is out of range: > 0 and <= {MAX_TIMEOUT_S:g} s (leave it out for none)"
+        )
+    if workers is not None and not 1 <= whole("workers", workers) <= MAX_WORKERS:
+        raise InputError(f"workers = {workers} is out of range: >= 1 and <= {MAX_WORKERS}")
     if isinstance(sets, str):  # a str is a sequence of one-letter sets
         raise InputError(f"sets must be a list of KEY=VALUE strings, got the string {sets!r}: give [{sets!r}]")
     if workers is not None and isinstance(ray, str):
