@@ -264,6 +264,28 @@ def test_bad_key_files_and_binds_are_refused(keys: Path, tmp_path: Path) -> None
         RobotServer(RecordingArm(), keys=None, insecure=True, bind="tcp://0.0.0.0:0")
     with pytest.raises(InputError, match="needs CURVE keys"):
         RobotServer(RecordingArm(), keys=None)
+    # ZeroMQ took port 99999 as 34463 (mod 65536), and 256.1.1.1 as a server that does not answer
+    with pytest.raises(InputError, match=r"bind = 'tcp://127\.0\.0\.1:99999': port 99999 is out of range: 0-65535"):
+        RobotServer(RecordingArm(), keys=None, insecure=True, bind="tcp://127.0.0.1:99999")
+    client = ClientKeys.from_folder(keys)
+    with pytest.raises(InputError, match=r"port 110736 is out of range: 1-65535"):
+        LinkRobot("tcp://127.0.0.1:110736", keys=client)
+    with pytest.raises(InputError, match=r"256\.1\.1\.1 is not an IP address"):
+        LinkRobot("tcp://256.1.1.1:5555", keys=client)
+
+
+def test_a_secret_key_open_to_others_is_refused(keys: Path, tmp_path: Path) -> None:
+    import shutil
+
+    shutil.copytree(keys, tmp_path / "keys")
+    secret = tmp_path / "keys" / "client.key_secret"
+    secret.chmod(0o644)  # was used without a word
+    with pytest.raises(
+        InputError, match=r"client_secret = .*: the secret key is open to others \(mode 644\); chmod 600"
+    ):
+        ClientKeys.from_folder(tmp_path / "keys")
+    secret.chmod(0o600)
+    assert ClientKeys.from_folder(tmp_path / "keys").secret == ClientKeys.from_folder(keys).secret
 
 
 class FailingArm(RecordingArm):

@@ -64,6 +64,9 @@ def _load_pair(path: str | Path, *, key: str) -> tuple[bytes, bytes]:
     public, private = _load(path, key=key)
     if private is None:
         raise InputError(f"{key} = {str(path)!r}: a public key file; give the secret one (*.key_secret)")
+    mode = Path(path).stat().st_mode & 0o777
+    if mode & 0o077 and os.name == "posix":  # as ssh refuses an unprotected private key: others could pose as it
+        raise InputError(f"{key} = {str(path)!r}: the secret key is open to others (mode {mode:o}); chmod 600 {path}")
     return public, private
 
 

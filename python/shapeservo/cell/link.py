@@ -39,6 +39,27 @@ __all__ = ["LinkRobot"]
 log = logging.getLogger("shapeservo.cell.link")
 
 
+def check_endpoint(address: object, what: str, *, bind: bool) -> str:
+    """``address`` when it is ``tcp://HOST:PORT`` with a port in 1-65535 (0 too, "any", where ``bind``) and a
+    numeric host, where it is one, a valid IP address; an :class:`InputError` naming ``what`` otherwise
+    (ZeroMQ takes port 99999 as 34463, mod 65536, and reports 256.1.1.1 as a link with no reply)."""
+    import ipaddress
+    import re
+
+    m = re.fullmatch(r"tcp://(\[[^\]]+\]|[^:\[\]]+):(\d+)", address) if isinstance(address, str) else None
+    if m is None or not isinstance(address, str):
+        raise InputError(f"{what} = {address!r} must be tcp://HOST:PORT")
+    host, port = m.group(1).strip("[]"), int(m.group(2))
+    if not (0 if bind else 1) <= port <= 65535:
+        raise InputError(f"{what} = {address!r}: port {port} is out of range: {0 if bind else 1}-65535")
+    if host != "*" and (re.fullmatch(r"[\d.]+", host) or ":" in host):
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise InputError(f"{what} = {address!r}: {host} is not an IP address") from None
+    return address
+
+
 class LinkRobot:
     """A robot server's arms, across the link.
 
@@ -52,8 +73,7 @@ class LinkRobot:
     """
 
     def __init__(self, address: str, *, keys: ClientKeys | None, deadline_s: float = 0.05) -> None:
-        if not (isinstance(address, str) and address.startswith("tcp://")):
-            raise InputError(f"address = {address!r} must be tcp://HOST:PORT")
+        check_endpoint(address, "address", bind=False)
         if not deadline_s > 0:
             raise InputError(f"deadline_s = {deadline_s} must be > 0")
         self.address = address

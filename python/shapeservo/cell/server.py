@@ -25,6 +25,7 @@ import zmq
 import zmq.auth.thread
 
 from shapeservo.cell.keys import ServerKeys
+from shapeservo.cell.link import check_endpoint
 from shapeservo.cell.messages import (
     MAX_MESSAGE_BYTES,
     Hello,
@@ -81,6 +82,7 @@ class RobotServer:
         insecure: bool = False,
         keep_targets: int = 1000,
     ) -> None:
+        check_endpoint(bind, "bind", bind=True)
         if keys is None and not insecure:
             raise InputError("a robot server needs CURVE keys (make them with `shapeservo cell-keys DIR`)")
         if keys is None and not bind.startswith(("tcp://127.0.0.1:", "tcp://[::1]:")):
