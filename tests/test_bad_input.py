@@ -709,8 +709,13 @@ def _write_dataset(path, **override: Any) -> None:
         ({"vis": np.ones((3, 11), dtype=bool)}, r"disagree"),
         ({"P_gt": np.ones((3, 2, 12))}, r"disagree"),
         ({"units": np.array("inch")}, "unknown units.*inch"),
+        (  # ValueError from the figure, and a report without it
+            {"P_gt": np.ones((1, 3, 12)), "q_px": np.ones((1, 2, 12)), "vis": np.ones((1, 12), dtype=bool)},
+            "has 1 frame: nothing to evaluate besides the template frame",
+        ),
+        ({"P_gt": -np.ones((3, 3, 12))}, r"P_gt of point 0 in frame 0 is at or behind the camera \(z = -1\)"),
     ],
-    ids=["no vis", "no K", "q_px", "vis", "P_gt", "units"],
+    ids=["no vis", "no K", "q_px", "vis", "P_gt", "units", "one frame", "behind the camera"],
 )
 def test_bad_dataset(tmp_path, override: dict[str, Any], match: str) -> None:
     path = tmp_path / "bad.npz"

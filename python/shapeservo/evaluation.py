@@ -90,6 +90,12 @@ def load_sft_dataset(path: str | PathLike[str]) -> dict[str, Any]:
     if not isinstance(units, str) or units not in _SCALE_TO_M:
         raise InputError(f"{where}: unknown units {units!r} (expected one of {sorted(_SCALE_TO_M)})")
     t0 = integer(f"{where}: template_frame", scalar(data, "template_frame", where), 0, frames - 1)
+    if frames < 2:  # the report and its figure had no frame to show (a ValueError traceback, a JSON alone)
+        raise InputError(f"{where} has {frames} frame: nothing to evaluate besides the template frame")
+    behind = np.argwhere(gt[:, 2, :] <= 0)
+    if behind.size:  # a camera sees nothing at or behind its plane (a sign flip: 1,096 mm "errors")
+        f, i = (int(v) for v in behind[0])
+        raise InputError(f"{where}: P_gt of point {i} in frame {f} is at or behind the camera (z = {gt[f, 2, i]:.4g})")
     return {"P_gt": gt, "q_px": q_px, "vis": vis.astype(bool), "K": data["K"], "units": units, "template_frame": t0}
 
 
