@@ -390,3 +390,19 @@ def test_a_server_process_killed_mid_run_makes_the_client_exit_non_zero(scene: P
         srv.wait()
     assert client.returncode == 1 and "no reply to" in err, err
     assert (tmp_path / "out" / "cell.json").is_file()
+
+
+def test_a_desired_image_without_markers_is_refused_before_any_command(scene: Path, server: RobotServer) -> None:
+    # a grey desired.png gave a "desired shape" from the grippers alone and a servo error of 0.000 mm
+    cv2.imwrite(str(scene / "blank.png"), np.full((480, 640), 128, np.uint8))
+    path = real_cell(scene, server.address, {'image = "desired.png"': 'image = "blank.png"'})
+    sent = len(server.stats.accepted)
+    assert main(["servo", str(path), "--out", str(scene / "out-blank"), "-q"]) == 2
+    assert len(server.stats.accepted) == sent and not (scene / "out-blank").exists()
+
+
+def test_a_desired_image_with_the_simulated_camera_is_refused(tmp_path: Path) -> None:
+    path = write_cell(tmp_path, {"[[links]]": '[desired]\nimage = "nope.png"\n\n[[links]]'})  # was ignored
+    with pytest.raises(InputError, match=r"desired\.image = 'nope\.png': camera\.source = 'sim' renders"):
+        spec, base = load_cell_file(path)
+        build_cell(spec, base).close()

@@ -204,6 +204,11 @@ def _cameras(
     if cam.source == "sim":
         if sim is None:
             raise InputError("camera.source = 'sim' needs the simulated robot: a link with address = 'sim'")
+        if spec.desired.image is not None:  # was ignored without a word
+            raise InputError(
+                f"desired.image = {spec.desired.image!r}: camera.source = 'sim' renders the desired configuration "
+                "itself; leave desired.image out"
+            )
         noise_within_image(f"camera.jitter_px = {cam.jitter_px:g}", cam.jitter_px, setup.camera.size)
         view = RenderedView(setup.true_template, setup.camera, setup.patch_groups, reference_shape=setup.initial_shape)
         live = CameraPerception(

@@ -22,7 +22,7 @@ import numpy as np
 from shapeservo._validate import FloatArray
 from shapeservo.cell.build import Cell
 from shapeservo.desired import infer_branch
-from shapeservo.errors import CameraError, RobotLinkError, SafetyStopError, TrackingLostError
+from shapeservo.errors import CameraError, InputError, RobotLinkError, SafetyStopError, TrackingLostError
 from shapeservo.sim.loop import ServoStep, StepOutcome, max_dist_mm
 from shapeservo.sim.parts import make_controller, make_tracker, progress_bar, servo_result
 from shapeservo.sim.perception import Observation
@@ -81,14 +81,30 @@ def _initial(cell: Cell) -> tuple[ServoStep, list[FloatArray], Start]:
     des = None
     if st.desired_goal is None:
         d = cell.desired.static(s.init_frames, timeout, between=keep_alive)
+        _enough_markers(len(d.ids), "desired.image", "the desired shape")
         des = infer_branch(tracker, d.pixels, d.ids, known_ids=pinned, known_points=st.known_points(st.q_desired))
     qs = _joint_list(cell)
     f = cell.perception.static(s.init_frames, timeout, between=keep_alive)
+    _enough_markers(len(f.ids), "camera.source", "the first shape")
     first = infer_branch(tracker, f.pixels, f.ids, known_ids=pinned, known_points=st.known_points(qs))
     desired = st.desired_goal if des is None else des.shape
     assert desired is not None
     start = Start(desired, des, first)
     return ServoStep(st, tracker=tracker, controller=make_controller(st), desired=desired), qs, start
+
+
+#: Markers a still view must show for a shape to be inferred from it (the grippers alone fix only their patches).
+MIN_STILL_MARKERS = 3
+
+
+def _enough_markers(found: int, key: str, what: str) -> None:
+    """Refuses a still view with fewer than :data:`MIN_STILL_MARKERS` markers: a blank desired image gave a
+    'desired shape' from the gripper poses alone and a servo error of 0.000 mm."""
+    if found < MIN_STILL_MARKERS:
+        raise InputError(
+            f"{key}: {found} markers found in its view, {MIN_STILL_MARKERS} at least are needed for {what} "
+            "(is the sheet in view, lit, and the marker file the printed one?)"
+        )
 
 
 def _errors(cell: Cell, out: StepOutcome, desired: FloatArray) -> tuple[float, float, FloatArray]:
