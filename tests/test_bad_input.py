@@ -630,6 +630,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         r"noise\.matches = \[1, 1000000000000\]: at most 64 matches per frame",
     ),
     (
+        "camera width 1e8",
+        lambda: load_scenario("a4-sheet", overrides={"camera.width": 10**8}),  # 179 GiB for its images
+        r"camera\.width = 100000000",
+    ),
+    (
         "initialize on one pixel",
         lambda: _tracker().initialize(np.tile([[300.0, 200.0]], (N, 1)), IDS),
         r"0 of the 80 visible particles have a finite maximum depth",  # read "fewer than 3 particles"

@@ -203,7 +203,7 @@ def test_unreachable_ray_address_fails_fast_naming_it(tmp_path) -> None:
     with pytest.raises(RunError, match=r"127\.0\.0\.1:1\b"):
         sweep("a4-sheet", seeds="0", out=tmp_path / "s", ray="127.0.0.1:1", progress=False)
     assert time.perf_counter() - t0 < 10.0  # refused at the TCP probe, long before CONNECT_TIMEOUT_S
-    assert not any((tmp_path / "s").glob("runs/*/*"))
+    assert not (tmp_path / "s").exists()  # not even its sweep.json: refused before the folder is made
 
 
 def test_out_folder_of_something_else_is_refused(tmp_path) -> None:

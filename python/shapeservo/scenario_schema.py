@@ -170,8 +170,8 @@ class CameraTable(_Table):
 
     K: list[list[float]] | None = None
     f_px: Positive | None = None
-    width: Annotated[int, Field(ge=1)] = 640
-    height: Annotated[int, Field(ge=1)] = 480
+    width: Annotated[int, Field(ge=1, le=MAX_IMAGE_SIDE_PX)] = 640  # 1e8 asked --perception images for 179 GiB
+    height: Annotated[int, Field(ge=1, le=MAX_IMAGE_SIDE_PX)] = 480
     world_from_camera: LookAtPose
 
     @field_validator("K")
@@ -320,6 +320,10 @@ def _file_name_safe(name: str) -> str:
             "must be 1-64 letters, digits, '_', '-' or '.' (not first): it names the output folder runs/NAME-seedN"
         )
     return name
+
+
+#: The largest image side a scenario's camera may have, pixels (a 16K sensor is 15,360 wide).
+MAX_IMAGE_SIDE_PX = 32768
 
 
 #: A scenario's name: it names the default output folder (runs/NAME-seedN), so no separators, no "..".

@@ -109,6 +109,8 @@ class RayBackend:
         run_fn: RunFn = simulate_run,
         connect_timeout_s: float = CONNECT_TIMEOUT_S,
     ) -> None:
+        if address is not None and address != "auto":  # now, before the sweep folder is made (it kept a sweep.json)
+            _probe(address, min(_PROBE_TIMEOUT_S, connect_timeout_s))
         self.address = address
         self.num_cpus = num_cpus
         self.timeout_s = timeout_s
