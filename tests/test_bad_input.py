@@ -640,6 +640,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         r"0 of the 80 visible particles have a finite maximum depth",  # read "fewer than 3 particles"
     ),
     # ---- simulate
+    (
+        "simulate seed 2**200",
+        lambda: simulate("a4-sheet", seed=2**200),
+        r"seed = .* must be an integer from 0 to 2\*\*63 - 1",
+    ),
     ("simulate iterations 2.7", lambda: simulate("a4-sheet", iterations=2.7), "iterations must be an integer"),
     ("simulate iterations True", lambda: simulate("a4-sheet", iterations=True), "iterations must be an integer"),
     ("simulate iterations 1e30", lambda: simulate("a4-sheet", iterations=10**30), "<= 10000000"),

@@ -333,6 +333,10 @@ ARM_LIMITS = "velocity = [0.96, 0.96, 1.117, 1.117, 1.78, 1.6055, 1.6055]"
             r"camera\.matches = \[1, 100000\]: at most 64 matches per frame",
         ),
         ({"loop_rate_hz = 10.0": "loop_rate_hz = 1e-300"}, r"loop_rate_hz = 1e-300"),  # overflowed time.sleep
+        (  # a safety layer that checks nothing
+            {"upper = [0.0, 0.15, 0.60]": "upper = [0.0, 0.15, 1e300]"},
+            r"safety\.workspace\.left\.upper\[2\] = 1e\+300 is out of range: must be <= 100\.0",
+        ),
     ],
 )
 def test_bad_cell_files_are_refused_before_any_robot_moves(

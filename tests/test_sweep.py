@@ -111,7 +111,9 @@ def test_set_values_follow_toml() -> None:
         ("control.lam=", "no value"),
         ("control.method=fsi", "must be TOML"),
         ("seed=1,2", "--seeds"),
-        ("control.lam=0.2,0.2", "given twice"),
+        ("control.lam=0.2,0.2", "values 0.2 and 0.2 are the same value"),
+        ("noise.sigma_px=0,0.0,-0.0", "values 0 and 0.0 are the same value"),  # three runs of one experiment
+        ("arms.0.name='x'", r"an entry of an array of tables \(\[\[arms\]\]\) cannot be set"),
         ("a..b=1", "KEY=VALUE"),
     ]:
         with pytest.raises(InputError, match=words):
@@ -481,3 +483,10 @@ def test_the_fingerprint_covers_the_goal_file_a_scenario_names(tmp_path: Path) -
     assert read_scenario(tmp_path / "goal.toml").fingerprint == first
     np.savez(tmp_path / "goal.npz", shape=np.ones((64, 3)))
     assert read_scenario(tmp_path / "goal.toml").fingerprint != first
+
+
+def test_a_combination_with_a_pipe_stays_one_markdown_cell(tmp_path) -> None:
+    from shapeservo.sweep.summary import _cell
+
+    # description="a|b" added a column to the --markdown table
+    assert _cell('description="a|b"') == 'description="a\\|b"' and _cell("plain") == "plain"

@@ -54,7 +54,6 @@ __all__ = ["BUILTIN_CELLS", "CellFile", "load_cell_file"]
 BUILTIN_CELLS = {"sim-a4-sheet": Path(__file__).parent / "cells" / "sim-a4-sheet.toml"}
 
 _STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Positive = Annotated[float, Field(gt=0.0)]
 Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
 
@@ -99,15 +98,23 @@ class LinkTable(_Table):
     heartbeat_s: Positive = 0.25
 
 
+#: The widest joint limit (rad or m) and workspace bound (m) a cell may give: beyond them the safety layer
+#: would check nothing (limits of 1e300 were accepted).
+MAX_JOINT_LIMIT = 100.0
+MAX_WORKSPACE_M = 100.0
+JointLimit = Annotated[float, Field(ge=-MAX_JOINT_LIMIT, le=MAX_JOINT_LIMIT)]
+WorkspaceBound = Annotated[float, Field(ge=-MAX_WORKSPACE_M, le=MAX_WORKSPACE_M)]
+
+
 class ArmLimitsTable(_Table):
-    lower: list[float]
-    upper: list[float]
-    velocity: list[Positive]
+    lower: list[JointLimit]
+    upper: list[JointLimit]
+    velocity: list[Annotated[float, Field(gt=0.0, le=MAX_JOINT_LIMIT)]]
 
 
 class BoxTable(_Table):
-    lower: Vec3
-    upper: Vec3
+    lower: Annotated[list[WorkspaceBound], Field(min_length=3, max_length=3)]
+    upper: Annotated[list[WorkspaceBound], Field(min_length=3, max_length=3)]
 
 
 class SafetyTable(_Table):

@@ -148,8 +148,8 @@ def simulate(
 
 
 def _seed(seed: Any) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise InputError(f"seed = {seed!r} must be an integer >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed <= 2**63 - 1:
+        raise InputError(f"seed = {seed!r} must be an integer from 0 to 2**63 - 1 (as a scenario's and a sweep's)")
     return int(seed)
 
 

@@ -129,6 +129,10 @@ def parse_set(text: str, *, reserved: Mapping[str, str] = _RESERVED) -> SetSpec:
     """``"control.lam=0.2,0.3"`` -> ``SetSpec("control.lam", (0.2, 0.3))``; ``reserved`` keys are refused."""
     key, sep, rhs = str(text).partition("=")
     key = key.strip()
+    if sep and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.]*", key) and any(p.isdigit() for p in key.split(".")):
+        raise InputError(  # "arms.0.name" read as "not a dotted key"
+            f"--set {key}: an entry of an array of tables ([[arms]]) cannot be set; edit the scenario file"
+        )
     if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
         raise InputError(f"--set {text!r} must be KEY=VALUE[,VALUE...] with a dotted key, e.g. control.lam=0.2,0.3")
     if key in reserved:
@@ -143,11 +147,19 @@ def parse_set(text: str, *, reserved: Mapping[str, str] = _RESERVED) -> SetSpec:
         ) from None
     if not values:
         raise InputError(f"--set {key}= has no value")
-    texts = [_toml_text(v) for v in values]
-    dup = sorted({t for t in texts if texts.count(t) > 1})
-    if dup:
-        raise InputError(f"--set {key}: value {dup[0]} is given twice")
+    same = [(i, j) for i in range(len(values)) for j in range(i) if _equal(values[i], values[j])]
+    if same:  # 0, 0.0 and -0.0 too: three runs of one experiment
+        i, j = same[0]
+        raise InputError(f"--set {key}: values {_toml_text(values[j])} and {_toml_text(values[i])} are the same value")
     return SetSpec(key, values)
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Whether two --set values are one value: equal numbers (0 and 0.0 and -0.0), else equal as TOML text."""
+    number = (int, float)
+    if isinstance(a, number) and isinstance(b, number) and not isinstance(a, bool) and not isinstance(b, bool):
+        return a == b
+    return _toml_text(a) == _toml_text(b)
 
 
 def _toml_text(value: Any) -> str:

@@ -133,7 +133,7 @@ class SweepSummary:
         for r in self.rows:
             fails = ", ".join(f"{k} {v}" for k, v in r.failure_counts.items()) or "-"
             lines.append(
-                f"| {r.combination} | {r.runs} | {r.distinct_paths} | {percent(r.success_rate)} % | "
+                f"| {_cell(r.combination)} | {r.runs} | {r.distinct_paths} | {percent(r.success_rate)} % | "
                 f"{percent(r.success_ci95_low)}-{percent(r.success_ci95_high)} % | "
                 f"{_num(r.final_error_median_mm, 3)} / {_num(r.final_error_p90_mm, 3)} | "
                 f"{_num(r.iterations_median, 0)} | {_num(r.loop_ms_median, 2)} | {_num(r.cpu_s_median, 2)} | "
@@ -169,6 +169,11 @@ def percent(fraction: float) -> str:
         if fraction in (0.0, 1.0) or float(text) not in (0.0, 100.0):
             return text
     return f"{100 * fraction:.3g}"
+
+
+def _cell(text: str) -> str:
+    """``text`` as one Markdown table cell: its pipes escaped (``description="a|b"`` added a column)."""
+    return text.replace("|", "\\|")
 
 
 def _num(x: float, digits: int) -> str:
