@@ -254,6 +254,9 @@ def calibrate(
     size: tuple[int, int] | None = None
     if len(names) != len(images):
         raise InputError(f"names has {len(names)} entries for {len(images)} images: give one name per image")
+    for item in images:  # every file before the bar starts: a missing one is one line, nothing else
+        if isinstance(item, (str, Path)) and not Path(item).is_file():
+            raise InputError(f"cannot read image {item}: it does not exist or is not a file")
     from tqdm import tqdm
 
     pairs = tqdm(
