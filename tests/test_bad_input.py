@@ -915,3 +915,12 @@ def test_lines_of_sight_outside_the_image_map_back_to_their_pixels_or_are_refuse
     assert np.abs(folding.project(folding.rays([[500.0, 300.0]])) - [500.0, 300.0]).max() < 0.01
     with pytest.raises(ShapeServoError, match=r"pixel 0 \[800\.0, 240\.0\] cannot be undistorted: the distortion"):
         folding.rays([[800.0, 240.0]])
+
+
+def test_an_overflowing_camera_matrix_is_refused_without_a_numpy_warning() -> None:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "RuntimeWarning: overflow encountered in det" came first
+        with pytest.raises(ShapeServoError, match="K is out of range: focal lengths must lie in"):
+            Camera([[1e300, 0.0, 320.0], [0.0, 1e300, 240.0], [0.0, 0.0, 1.0]])

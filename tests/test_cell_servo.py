@@ -410,3 +410,11 @@ def test_a_desired_image_with_the_simulated_camera_is_refused(tmp_path: Path) ->
     with pytest.raises(InputError, match=r"desired\.image = 'nope\.png': camera\.source = 'sim' renders"):
         spec, base = load_cell_file(path)
         build_cell(spec, base).close()
+
+
+def test_a_cell_whose_scenario_file_is_missing_names_it_once(tmp_path: Path) -> None:
+    path = write_cell(tmp_path, {'scenario = "a4.toml"': 'scenario = "nonexistent.toml"'})
+    with pytest.raises(InputError) as info:
+        spec, base = load_cell_file(path)
+        build_cell(spec, base).close()
+    assert str(info.value).count("scenario = 'nonexistent.toml'") == 1, info.value  # the prefix came twice

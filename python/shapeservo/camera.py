@@ -45,7 +45,9 @@ class Camera:
 
     def __init__(self, K: ArrayLike, dist: ArrayLike | None = None, size: tuple[int, int] | None = None) -> None:
         k = float_array("K", K, (3, 3))
-        if abs(np.linalg.det(k)) < 1e-12 or k[0, 0] <= 0 or k[1, 1] <= 0:
+        with np.errstate(over="ignore", invalid="ignore"):  # f = 1e300 printed numpy's overflow warning first
+            det = np.linalg.det(k)
+        if not abs(det) >= 1e-12 or k[0, 0] <= 0 or k[1, 1] <= 0:
             raise InputError(f"K is singular or has non-positive focal lengths: {k.tolist()}")
         if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1 or k[1, 0] != 0:
             raise InputError(f"K must be upper triangular with last row [0, 0, 1], got {k.tolist()}")

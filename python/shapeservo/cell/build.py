@@ -245,8 +245,9 @@ def _open(source: str | int, base: Path, key: str) -> FrameSource:
 
 def build_cell(spec: CellFile, base: Path, *, dry_run: bool = False) -> Cell:
     """Builds and checks the cell (see the module docs); nothing is commanded."""
+    scenario = _scenario(spec, base)  # its errors name the key already
     try:
-        setup = build_setup(_scenario(spec, base))
+        setup = build_setup(scenario)
     except InputError as exc:
         raise InputError(f"scenario = {spec.scenario!r}: {exc}") from None
     limits, boxes = _limits(spec, setup)
