@@ -254,7 +254,7 @@ def calibrate(
     size: tuple[int, int] | None = None
     if len(names) != len(images):
         raise InputError(f"names has {len(names)} entries for {len(images)} images: give one name per image")
-    for item in images:  # every file before the bar starts: a missing one is one line, nothing else
+    for item in images:  # every file before the bar starts (and OpenCV, which would log a line of its own)
         if isinstance(item, (str, Path)) and not Path(item).is_file():
             raise InputError(f"cannot read image {item}: it does not exist or is not a file")
     from tqdm import tqdm
@@ -263,13 +263,7 @@ def calibrate(
         zip(names, images, strict=True), total=len(names), desc="finding the board", unit="view", disable=not progress
     )
     for name, item in pairs:
-        img: ArrayLike | None
-        if isinstance(item, (str, Path)):
-            if not Path(item).is_file():  # before OpenCV, which would also log a warning of its own
-                raise InputError(f"cannot read image {item}: it does not exist or is not a file")
-            img = read_gray(item)
-        else:
-            img = item
+        img: ArrayLike = read_gray(item) if isinstance(item, (str, Path)) else item  # files: checked above
         gray = as_gray(img)
         if size is None:
             size = (gray.shape[1], gray.shape[0])

@@ -88,24 +88,24 @@ class Camera:
         onto every corner (k1 = -0.9 turns back inside a 640 x 480 image at f = 600 px), and not change the
         angle at a corner by more than :data:`MAX_CORNER_ANGLE_RATIO` (k1 = 1e9 squeezed the whole image into
         0.1 deg: shapes thousands of kilometres away)."""
-        assert self.size is not None
-        w, h = self.size
+        assert self.size is not None and self.dist is not None
+        (w, h), coefficients = self.size, self.dist.tolist()
         corners = np.array([[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]])
         try:
             und = self.normalized(corners)
         except InputError:
             raise InputError(
-                f"distortion {self.dist.tolist() if self.dist is not None else None} does not describe a {w} x {h} "
-                "image: no line of sight reaches its corners (the model turns back inside the image)"
+                f"distortion {coefficients} does not describe a {w} x {h} image: no line of sight reaches its "
+                "corners (the model turns back inside the image)"
             ) from None
         seen = np.linalg.norm(corners @ self.K_inv[:2, :2].T + self.K_inv[:2, 2], axis=1)
-        ratio = np.linalg.norm(und, axis=1) / np.maximum(seen, 1e-12)
-        r = ratio[seen > 1e-9]  # a corner at the principal point has no angle to compare
+        away = seen > 1e-9  # a corner at the principal point has no angle to compare
+        r = np.linalg.norm(und[away], axis=1) / seen[away]
         if r.size and (r.max() > MAX_CORNER_ANGLE_RATIO or r.min() < 1 / MAX_CORNER_ANGLE_RATIO):
             raise InputError(
-                f"distortion {self.dist.tolist() if self.dist is not None else None} makes the lines of sight "
-                f"through the corners of the {w} x {h} image {r.min():.3g} to {r.max():.3g} times as wide as "
-                f"without it, beyond [1/{MAX_CORNER_ANGLE_RATIO:g}, {MAX_CORNER_ANGLE_RATIO:g}]: not a lens calibration"
+                f"distortion {coefficients} makes the lines of sight through the corners of the {w} x {h} image "
+                f"{r.min():.3g} to {r.max():.3g} times as wide as without it, beyond "
+                f"[1/{MAX_CORNER_ANGLE_RATIO:g}, {MAX_CORNER_ANGLE_RATIO:g}]: not a lens calibration"
             )
 
     @classmethod

@@ -113,11 +113,16 @@ def publishing(recorder: Recorder) -> Iterator[Recorder]:
     try:
         yield recorder
     except BaseException:
-        discard = getattr(recorder, "discard", None)
         with suppress(Exception):  # the exception that ended the block is the one to report
-            discard() if discard is not None else recorder.close()
+            discard(recorder)
         raise
     recorder.close()
+
+
+def discard(recorder: Recorder) -> None:
+    """Ends ``recorder`` without publishing: its ``discard()``, or ``close()`` for a recorder without one."""
+    end = getattr(recorder, "discard", None)
+    end() if end is not None else recorder.close()
 
 
 class TeeRecorder:
@@ -146,5 +151,4 @@ class TeeRecorder:
 
     def discard(self) -> None:
         for r in self._recorders:
-            discard = getattr(r, "discard", None)
-            discard() if discard is not None else r.close()
+            discard(r)
