@@ -192,6 +192,11 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
     ("board None cols", lambda: Board("chessboard", None, 6, 0.03), "board cols must be an integer"),  # type: ignore[arg-type]
     ("demo frames 0", lambda: evaluation.eval_tracking(frames=0), "frames = 0 is out of range"),
     ("demo sigma nan", lambda: evaluation.eval_tracking(sigma_px=float("nan")), "sigma_px = nan is out of range"),
+    (
+        "demo sigma beyond the image",  # ran: 1e9 px of noise on a 640 x 480 camera, "RMSE 104 mm"
+        lambda: evaluation.eval_tracking(frames=2, sigma_px=1e9),
+        r"sigma_px = 1e\+09 exceeds the image's diagonal \(800 px\)",
+    ),
     ("demo visible 81", lambda: evaluation.eval_tracking(frames=2, visible=81), "visible = 81 is out of range"),
     ("counts 1.5", lambda: evaluation.eval_tracking_matches(counts=[1.5]), "a count of matches must be an integer"),
     # ---- Camera

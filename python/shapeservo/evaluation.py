@@ -12,7 +12,7 @@ import numpy as np
 
 from shapeservo._core import DEFAULT_INIT_BENDING
 from shapeservo._load import read_npz, scalar
-from shapeservo._validate import float_array, integer, real
+from shapeservo._validate import float_array, integer, noise_within_image, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
 from shapeservo.synthetic import bend_sequence, default_camera, observe, rmse
@@ -212,6 +212,7 @@ def eval_tracking(
     seq = bend_sequence(frames=frames, max_curvature=max_curvature)
     integer("visible", visible, 0, seq.template.n)
     camera = default_camera()
+    noise_within_image(f"sigma_px = {sigma_px:g}", sigma_px, camera.size)
     rng = np.random.default_rng(seed)
     tracker = ShapeTracker(seq.template, camera)
     known = seq.patches.ravel()
