@@ -320,6 +320,17 @@ def test_resume_recomputes_nothing(reference) -> None:
         p: t for p, t in before.items() if p.name != "sweep.json"
     }
     assert json.loads((reference / "summary.json").read_text()) == json.loads(json.dumps(summary.to_dict()))
+    assert summary.reused and "reused" not in summary.to_dict()
+
+
+def test_the_command_line_says_that_a_finished_sweep_wrote_nothing(reference, capsys) -> None:
+    from shapeservo.cli import main
+
+    argv = ["sweep", "a4-sheet", "--seeds", SEEDS, *(a for s in SETS for a in ("--set", s)), "--out", str(reference)]
+    assert main([*argv, "-q"]) == 0
+    out = capsys.readouterr().out.splitlines()  # it printed "wrote summary.json, ..." for files it had not written
+    assert out[-1] == f"nothing written: the {N_RUNS} runs in {reference} are done and its summary is up to date"
+    assert len(out) == 3 and not any("wrote" in line for line in out), out
 
 
 def test_a_summary_written_without_a_column_of_this_version_is_recomputed(reference, tmp_path) -> None:
@@ -490,3 +501,28 @@ def test_a_combination_with_a_pipe_stays_one_markdown_cell(tmp_path) -> None:
 
     # description="a|b" added a column to the --markdown table
     assert _cell('description="a|b"') == 'description="a\\|b"' and _cell("plain") == "plain"
+
+
+def test_ray_is_started_with_its_info_messages_off() -> None:
+    """``--ray`` printed Ray's "INFO worker.py -- Started a local Ray instance." between the progress
+    bar and the results; Ray is joined or started with its log level at WARNING."""
+    import logging
+
+    from shapeservo.sweep.ray_backend import connect
+
+    calls: list[dict[str, Any]] = []
+
+    class StandIn:  # what connect() uses of the ray module
+        def is_initialized(self) -> bool:
+            return False
+
+        def init(self, **kwargs: Any) -> None:
+            calls.append(kwargs)
+            if kwargs.get("address") == "auto":
+                raise ConnectionError("no cluster running")  # so a local one is started next
+
+    assert connect(StandIn(), None, num_cpus=2)
+    assert [(c.get("address"), c.get("num_cpus"), c["logging_level"]) for c in calls] == [
+        ("auto", None, logging.WARNING),
+        (None, 2, logging.WARNING),
+    ]

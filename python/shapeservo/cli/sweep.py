@@ -71,7 +71,10 @@ def run(args: argparse.Namespace) -> int:
                 + (f"; failed: {fails}" if fails else "")
             )
     print(
-        f"wrote {args.out}/summary.json, summary.csv, summary.md, runs.csv, sweep.png",
+        f"nothing written: the {len(summary.seeds) * len(summary.rows)} runs in {args.out} are done and its "
+        "summary is up to date"
+        if summary.reused
+        else f"wrote {args.out}/summary.json, summary.csv, summary.md, runs.csv, sweep.png",
         file=sys.stderr if args.markdown else None,
     )
     return 0

@@ -300,9 +300,7 @@ def sweep(
             )
     grid, out_dir = _grid(scenario, seeds, sets), Path(out)
     up_to_date = finished_summary(out_dir, grid.source.fingerprint, grid.folders())
-    if up_to_date is not None:
-        if progress:
-            print(f"{len(grid.folders())} runs: all already done, the summary is up to date", file=sys.stderr)
+    if up_to_date is not None:  # its `reused` says so (the command line's last line)
         return up_to_date
     from shapeservo.sweep.drawer import Drawer, prefetch
     from shapeservo.sweep.procs import fork_is_safe

@@ -9,6 +9,7 @@ installed on every node (the task function is imported there, not shipped).
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
 from collections.abc import Iterable, Iterator
@@ -48,6 +49,11 @@ def _probe(address: str, timeout_s: float) -> None:
         raise RunError(f"cannot reach a Ray cluster at {address}: {exc}") from None
 
 
+# Ray's own messages from WARNING up: its INFO line ("Started a local Ray instance.") came between
+# the command's progress bar and its results.
+_LOG_LEVEL = logging.WARNING
+
+
 def connect(ray: Any, address: str | None, *, num_cpus: int | None, timeout_s: float = CONNECT_TIMEOUT_S) -> bool:
     """Connects the driver; returns whether this call did (so it also disconnects).
 
@@ -61,9 +67,9 @@ def connect(ray: Any, address: str | None, *, num_cpus: int | None, timeout_s: f
         return False
     if address is None:
         try:
-            ray.init(address="auto", include_dashboard=False)
+            ray.init(address="auto", include_dashboard=False, logging_level=_LOG_LEVEL)
         except ConnectionError:
-            ray.init(num_cpus=num_cpus, include_dashboard=False)
+            ray.init(num_cpus=num_cpus, include_dashboard=False, logging_level=_LOG_LEVEL)
             return True
         if num_cpus is not None:
             ray.shutdown()
@@ -75,7 +81,7 @@ def connect(ray: Any, address: str | None, *, num_cpus: int | None, timeout_s: f
 
     def join() -> None:
         try:
-            ray.init(address=address)
+            ray.init(address=address, logging_level=_LOG_LEVEL)
         except BaseException as exc:  # handed to the caller's thread
             error.append(exc)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +67,6 @@ def finished_summary(out: Path, fingerprint: str, folders: Sequence[str]) -> Swe
     if state != recorded or any(sig is None for _, sig in state["runs"]):
         return None
     try:
-        return SweepSummary.from_dict(json.loads((out / "summary.json").read_text()))
+        return replace(SweepSummary.from_dict(json.loads((out / "summary.json").read_text())), reused=True)
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -86,9 +86,13 @@ class SweepSummary:
     scenario: str
     seeds: list[int]
     rows: list[CombinationSummary]
+    reused: bool = field(default=False, compare=False)
+    """Every run was done and the summary on disk up to date: it was read back, nothing was written."""
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        data = asdict(self)
+        del data["reused"]  # how this call got the summary, not part of it
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SweepSummary:
