@@ -93,6 +93,16 @@ def test_simulated_camera_noise_beyond_the_image_is_refused(tmp_path: Path) -> N
         build_cell(spec, base).close()
 
 
+def test_a_missing_keys_folder_is_named_as_the_cell_file_names_it(tmp_path: Path) -> None:
+    # it was named by the file inside it: "client_secret = '.../nokeys/client.key_secret': no such key file"
+    changes = {'address = "sim"': 'address = "tcp://127.0.0.1:5555"\nkeys = "nokeys"'}
+    spec, base = load_cell_file(write_cell(tmp_path, changes))
+    with pytest.raises(InputError, match=r"^links\[0\]\.keys = '.*/nokeys': no such folder \(make keys with"):
+        build_cell(spec, base).close()
+    with pytest.raises(InputError, match=r"^--keys = 'nokeys': no such folder"):
+        ServerKeys.from_folder("nokeys", key="--keys")
+
+
 # ------------------------------------------------------------------ the whole path
 
 

@@ -150,7 +150,7 @@ def _connect(spec: CellFile, base: Path, setup: ServoSetup, cell: dict[str, Any]
         elif link.keys is None:
             raise InputError(f"links[{i}].keys: missing (a `shapeservo cell-keys` folder; the link is authenticated)")
         else:
-            keys = ClientKeys.from_folder(_path(base, link.keys))
+            keys = ClientKeys.from_folder(_path(base, link.keys), key=f"links[{i}].keys")
         address = cell["servers"][-1].address if link.address == "sim" else link.address
         try:
             robot = LinkRobot(address, keys=keys, deadline_s=link.deadline_s)

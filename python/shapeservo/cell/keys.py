@@ -60,6 +60,14 @@ def _load(path: str | Path, *, key: str) -> tuple[bytes, bytes | None]:
     return public, private
 
 
+def _keys_folder(folder: str | Path, key: str) -> Path:
+    """``folder`` as a Path, refused when it is not a folder (its files would be named instead)."""
+    f = Path(folder)
+    if not f.is_dir():
+        raise InputError(f"{key} = {str(f)!r}: no such folder (make keys with `shapeservo cell-keys DIR`)")
+    return f
+
+
 def _load_pair(path: str | Path, *, key: str) -> tuple[bytes, bytes]:
     public, private = _load(path, key=key)
     if private is None:
@@ -86,9 +94,9 @@ class ServerKeys:
         return cls(*_load_pair(server_secret, key="server_secret"), folder)
 
     @classmethod
-    def from_folder(cls, folder: str | Path) -> ServerKeys:
-        """The keys of a ``shapeservo cell-keys`` folder."""
-        f = Path(folder)
+    def from_folder(cls, folder: str | Path, *, key: str = "keys") -> ServerKeys:
+        """The keys of a ``shapeservo cell-keys`` folder (``key`` names it in errors)."""
+        f = _keys_folder(folder, key)
         return cls.load(f / "server.key_secret", f / "authorized_clients")
 
 
@@ -105,8 +113,9 @@ class ClientKeys:
         return cls(*_load_pair(client_secret, key="client_secret"), _load(server_public, key="server_public")[0])
 
     @classmethod
-    def from_folder(cls, folder: str | Path) -> ClientKeys:
-        f = Path(folder)
+    def from_folder(cls, folder: str | Path, *, key: str = "keys") -> ClientKeys:
+        """The keys of a ``shapeservo cell-keys`` folder (``key`` names it in errors)."""
+        f = _keys_folder(folder, key)
         return cls.load(f / "client.key_secret", f / "server.key")
 
     @classmethod

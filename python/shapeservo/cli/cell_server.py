@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     seconds = None if args.seconds is None else real("--seconds", args.seconds, 0.0, lo_open=True)
     robot = simulated_robot(build_setup(load_scenario(args.scenario)))
     with RobotServer(
-        robot, keys=ServerKeys.from_folder(args.keys), bind=args.bind, heartbeat_timeout_s=heartbeat
+        robot, keys=ServerKeys.from_folder(args.keys, key="--keys"), bind=args.bind, heartbeat_timeout_s=heartbeat
     ) as srv:
         print(f"serving arms {', '.join(robot.arm_names)} on {srv.address}", flush=True)
         end = None if seconds is None else time.monotonic() + seconds
