@@ -154,6 +154,20 @@ def test_pixel_noise_beyond_the_image_is_refused(capsys: pytest.CaptureFixture[s
     assert len(err) == 1 and "--detection-jitter 1e+308 exceeds the image's diagonal (800 px)" in err[0], err
 
 
+def test_a_tolerance_beyond_the_sheet_is_refused() -> None:
+    # 1e300 "converged" a4-sheet after 1 iteration 145 mm from its goal, then overflowed the error plot
+    data = _raw("a4-sheet")  # a 297 x 210 mm grid: 364 mm diagonal
+    data["tolerance_mm"] = 360.0
+    assert parse_scenario(data).tolerance_mm == 360.0
+    data["tolerance_mm"] = 1e300
+    with pytest.raises(ShapeServoError, match=r"tolerance_mm = 1e\+300 exceeds the sheet's diagonal \(364 mm\)"):
+        parse_scenario(data)
+    data = _raw("shoe-sole")  # a points template
+    data["tolerance_mm"] = 3000.0
+    with pytest.raises(ShapeServoError, match=r"tolerance_mm = 3000 exceeds the sheet's diagonal \(291 mm\)"):
+        parse_scenario(data)
+
+
 def test_a_points_template_with_a_patch_on_one_line_is_refused() -> None:
     data = _raw("shoe-sole")
     points = data["template"]["points"]

@@ -9,6 +9,7 @@ count, names, overlaps) are done where the :class:`~shapeservo.scenario.Scenario
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Annotated, Any, Literal
 
@@ -354,6 +355,22 @@ class ScenarioFile(_Table):
     def _noise_within_the_image(self) -> ScenarioFile:
         size = (self.camera.width, self.camera.height)
         noise_within_image(f"noise.sigma_px = {self.noise.sigma_px:g}", self.noise.sigma_px, size)
+        return self
+
+    @model_validator(mode="after")
+    def _tolerance_within_the_sheet(self) -> ScenarioFile:
+        # 1e300 "converged" a run 145 mm from its goal after one iteration (and overflowed the error plot)
+        t = self.template
+        if t.width is not None and t.height is not None:  # a grid
+            diagonal_m = math.hypot(t.width, t.height)
+        else:
+            corners = np.ptp(np.asarray(t.points or [[0.0, 0.0, 0.0]], dtype=float), axis=0)
+            diagonal_m = float(np.linalg.norm(corners))
+        if self.tolerance_mm > 1e3 * diagonal_m:
+            raise ValueError(
+                f"tolerance_mm = {self.tolerance_mm:g} exceeds the sheet's diagonal ({1e3 * diagonal_m:.0f} mm): "
+                "a shape anywhere near the goal would meet it"
+            )
         return self
 
 
