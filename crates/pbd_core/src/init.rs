@@ -103,22 +103,24 @@ fn min_bound_sq(blocks: &[Block], ri: &Vec3, li: &Vec3) -> f64 {
 /// thread), the same minimum as min g/sin up to rounding.
 pub fn max_depth_start(rest: &[Vec3], obs: &Observations, known: &KnownPoints) -> Result<Vec<Vec3>> {
     use rayon::prelude::*;
-    crate::parallel::use_global_pool();
     let (ids, rays) = (obs.ids(), obs.rays());
     let partners = blocks(rest, ids, rays, ids.len().div_ceil(MAX_PARTNERS).max(1));
-    let depths: Vec<Option<f64>> = ids
-        .par_iter()
-        .zip(rays)
-        .map(|(&i, li)| {
-            let pair = min_bound_sq(&partners, &rest[i], li).sqrt();
-            let known_bounds = known.ids().iter().zip(known.points()).map(|(&k, p)| {
-                let (g, along) = ((rest[i] - rest[k]).norm(), li.dot(p));
-                along + (g * g - (p - li * along).norm_squared()).max(0.0).sqrt()
-            });
-            let depth = known_bounds.fold(pair, f64::min);
-            depth.is_finite().then_some(depth)
-        })
-        .collect();
+    let depth_of = |(&i, li): (&usize, &Vec3)| {
+        let pair = min_bound_sq(&partners, &rest[i], li).sqrt();
+        let known_bounds = known.ids().iter().zip(known.points()).map(|(&k, p)| {
+            let (g, along) = ((rest[i] - rest[k]).norm(), li.dot(p));
+            along + (g * g - (p - li * along).norm_squared()).max(0.0).sqrt()
+        });
+        let depth = known_bounds.fold(pair, f64::min);
+        depth.is_finite().then_some(depth)
+    };
+    // The same depths either way (each is computed alone); serial in a forked child of a
+    // process that started rayon's pool, where a parallel iterator would wait forever.
+    let depths: Vec<Option<f64>> = if crate::parallel::global_pool_alive() {
+        ids.par_iter().zip(rays).map(depth_of).collect()
+    } else {
+        ids.iter().zip(rays).map(depth_of).collect()
+    };
     let mut placed: Vec<(usize, Vec3)> = Vec::with_capacity(ids.len() + known.len());
     for ((&i, li), depth) in ids.iter().zip(rays).zip(depths) {
         if let Some(depth) = depth {

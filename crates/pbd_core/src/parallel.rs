@@ -23,7 +23,7 @@
 
 use std::cell::{Cell, RefCell};
 use std::ops::Range;
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -34,16 +34,36 @@ use crate::pace::Pacer;
 static GLOBAL_POOL_USED: AtomicBool = AtomicBool::new(false);
 
 /// Whether this process may have started rayon's global pool. A process
-/// `fork()`ed after that inherits the pool's bookkeeping but not its threads,
-/// so a parallel call in the child would wait for them forever; a caller that
-/// forks (the sweep's process pool) checks this first.
+/// `fork()`ed after that inherits the pool's bookkeeping (its size) but not
+/// its threads: the core then runs its one parallel iterator serially there
+/// (`global_pool_alive`) and sizes its solver teams by the inherited count;
+/// a caller that forks workers meant to run one thread each (the sweep's
+/// process pool) checks this first.
 pub fn global_pool_used() -> bool {
     GLOBAL_POOL_USED.load(Ordering::SeqCst)
 }
 
+/// The process that first used rayon's global pool (0: none yet). A child
+/// forked from it inherits this value, which is how it knows that the pool it
+/// sees has no threads.
+static POOL_PROCESS: AtomicU32 = AtomicU32::new(0);
+
 /// Marks the global pool as used; call before every use of it.
 pub(crate) fn use_global_pool() {
     GLOBAL_POOL_USED.store(true, Ordering::SeqCst);
+    // Fails (and keeps the first user's id) when another process, or this one, set it before.
+    let _ = POOL_PROCESS.compare_exchange(0, std::process::id(), Ordering::SeqCst, Ordering::SeqCst);
+}
+
+/// Marks the global pool as used and tells whether its threads exist in this
+/// process: false in a process `fork()`ed after its parent started the pool
+/// (Python's `multiprocessing` forks by default on Linux before 3.14), where
+/// a parallel iterator would wait forever for threads that were not copied.
+/// Callers then run serially. The solver's teams are scoped threads spawned
+/// per call ([`run_team`]) and work in a forked child as they are.
+pub(crate) fn global_pool_alive() -> bool {
+    use_global_pool();
+    POOL_PROCESS.load(Ordering::SeqCst) == std::process::id()
 }
 
 /// The number of threads of rayon's global pool (marked as used first).

@@ -31,7 +31,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
 }
 
 /// Whether this process may have started the core's thread pool (rayon's global pool); a
-/// process forked after that would hang in its first parallel call, so forking callers check it.
+/// process forked after that inherits the pool's size without its threads (the core then runs
+/// its parallel loop serially there), so callers that fork workers of one thread check it.
 #[pyfunction]
 fn global_pool_used() -> bool {
     pbd_core::global_pool_used()

@@ -30,11 +30,13 @@ def fork_is_safe() -> bool:
 
     A forked child has only the forking thread. A lock held by another Python thread at that
     moment would stay held in the child, so no other Python thread may exist (the driver forks
-    before its progress bar and its import thread start). Rayon's pool keeps its threads in
-    bookkeeping the child inherits without the threads, so the child's first parallel call
-    would wait forever: :func:`shapeservo._core.global_pool_used` tells whether this process ever
-    touched it (the driver never does: validating scenarios is serial; a ``--workers 1`` sweep
-    earlier in the same Python session would have). The other native threads here, the
+    before its progress bar and its import thread start). Rayon's pool keeps its size in
+    bookkeeping the child inherits (without the threads: the core then runs its one loop on that
+    pool serially), so a worker forked after the pool started would size its solver teams by the
+    driver's cores, not by the one thread ``WORKER_ENV`` gives it:
+    :func:`shapeservo._core.global_pool_used` tells whether this process ever touched the pool
+    (the driver never does: validating scenarios is serial; a ``--workers 1`` sweep earlier in the
+    same Python session would have). The other native threads here, the
     OpenBLAS servers of NumPy and OpenCV, stop themselves before a fork (``pthread_atfork``)
     and start again on demand, in the parent and in the child.
     """
