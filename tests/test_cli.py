@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -239,6 +240,34 @@ def test_the_program_skips_the_teardown_but_not_the_exit_handlers(tmp_path) -> N
     assert done.stdout == "bufferedatexit handler ran\n"
     assert "shapeservo: error: --seeds '5-2'" in done.stderr
     assert not (tmp_path / "s").exists()
+
+
+def test_an_output_closed_by_its_reader_ends_quietly() -> None:
+    # `shapeservo demo -v | head -1` printed a BrokenPipeError traceback
+    cmd = [sys.executable, "-m", "shapeservo", "demo", "-v", "--frames", "3000"]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        assert proc.stdout is not None and proc.stderr is not None
+        assert proc.stdout.readline().startswith("Tracked an A4 sheet")
+        proc.stdout.close()  # as `head -1` does
+        err = proc.stderr.read()
+        assert proc.wait(timeout=120) == 141
+    assert err == ""
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="/dev/full is Linux's")
+def test_a_full_standard_output_is_one_line() -> None:
+    # `shapeservo demo -v > file` on a full disk printed an OSError traceback
+    with open("/dev/full", "w") as full:
+        done = subprocess.run(
+            [sys.executable, "-m", "shapeservo", "demo", "-v", "--frames", "500"],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+    assert done.returncode == 1
+    assert done.stderr == "shapeservo: error: cannot write the standard output: No space left on device\n"
 
 
 @pytest.mark.parametrize(

@@ -27,7 +27,7 @@ from shapeservo.errors import InputError, OutputError
 
 #: errnos of a write that failed for want of room or of a writable device: the output cannot be
 #: made here, whatever the input (other ``OSError``s pass through unchanged)
-_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
 __all__ = ["as_path", "atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
 
@@ -179,7 +179,7 @@ def _umask() -> int:
 def _raise_write_error(final: Path, exc: BaseException | None) -> None:
     """Raises :class:`OutputError` naming ``final`` when ``exc`` is a write that failed for want of room
     or of a writable device (the partial output is already removed); returns otherwise."""
-    if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+    if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
         raise OutputError(f"cannot write {final}: {exc.strerror or exc}; nothing was written there") from exc
 
 

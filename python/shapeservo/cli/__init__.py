@@ -1,8 +1,10 @@
 """The shapeservo command line: one module per command (``NAME``, ``HELP``, ``EXAMPLE``, ``add_arguments``, ``run``).
 
 Exit codes: 0 success; 1 a run that failed (did not converge, lost tracking, a
-run-time error); 2 bad input (a one-line ``shapeservo: error: ...`` on stderr,
-never a traceback); 130 interrupted by Ctrl-C; 143 ended by SIGTERM (outputs removed as on Ctrl-C).
+run-time error, standard output on a full disk); 2 bad input (a one-line ``shapeservo: error: ...``
+on stderr, never a traceback); 130 interrupted by Ctrl-C; 141 standard output closed by its reader
+(``| head``: nothing more is printed, as a program that SIGPIPE ends); 143 ended by SIGTERM
+(outputs removed as on Ctrl-C).
 
 The ``shapeservo`` program is :func:`console`: :func:`main`, then an exit that skips the
 interpreter's teardown (:func:`exit_now`). Tests and scripts call :func:`main`, which returns.
@@ -21,6 +23,7 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
+from shapeservo._io import WRITE_ERRNOS
 from shapeservo.errors import InputError, ShapeServoError, Terminated
 
 __all__ = ["COMMANDS", "build_parser", "console", "exit_now", "main"]
@@ -128,6 +131,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("shapeservo: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of the output closed it (`| head`): it wanted no more
+        _discard_stdout()
+        return 141
+    except OSError as exc:  # the package's own outputs raise OutputError: this is a standard stream
+        if exc.errno not in WRITE_ERRNOS or exc.filename is not None:
+            raise
+        _discard_stdout()
+        print(f"shapeservo: error: cannot write the standard output: {exc.strerror}", file=sys.stderr)
+        return 1
+
+
+def _discard_stdout() -> None:
+    """Points the standard output at /dev/null, so that the exit's flush of what is still buffered
+    does not fail a second time."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # no file descriptor (a test's captured stream): nothing to flush there
+        pass
 
 
 def _terminate(signum: int, frame: object) -> None:
