@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -268,6 +269,23 @@ def test_a_full_standard_output_is_one_line() -> None:
         )
     assert done.returncode == 1
     assert done.stderr == "shapeservo: error: cannot write the standard output: No space left on device\n"
+
+
+@pytest.mark.parametrize(
+    "redirect",
+    [
+        "2>/dev/full",  # the progress bar's first write raised: the run stopped and its outputs were removed
+        "2>&-",  # a closed standard error: the same
+        ">&-",  # a closed standard output: the run was written, then the exit was a traceback
+    ],
+)
+def test_a_run_survives_a_standard_stream_it_cannot_write(tmp_path, redirect: str) -> None:
+    out = tmp_path / "run"
+    command = f"{shlex.quote(sys.executable)} -m shapeservo simulate a4-sheet --set iterations=3 --out {out} {redirect}"
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 1, done  # 3 iterations do not converge
+    assert sorted(p.name for p in out.iterdir()) == ["errors.png", "result.json", "shapes.png", "trajectory.npz"]
+    assert "Traceback" not in done.stderr + done.stdout
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import importlib
 import os
 import signal
@@ -170,11 +171,45 @@ def console() -> None:
     it cannot decode) would print lines of their own beside the one that names the problem; for the
     same reason its FFmpeg backend logs only fatal errors unless ``OPENCV_FFMPEG_LOGLEVEL`` says
     otherwise (a file that is not a video printed FFmpeg's "moov atom not found" twice)."""
+    _usable_streams()
     os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL
     signal.signal(signal.SIGTERM, _terminate)
     exit_now(main())
+
+
+class _BestEffort:
+    """The standard error of the program: a write or flush that fails (a full disk, a device error)
+    is dropped, so that a run is not lost for the want of its progress bar (``2> log`` on a full disk
+    stopped ``simulate`` at its first bar update and removed its outputs)."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self._stream.write(text))
+        except OSError:
+            return len(text)
+
+    def flush(self) -> None:
+        with contextlib.suppress(OSError):
+            self._stream.flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+def _usable_streams() -> None:
+    """A closed standard output or error (``>&-``, ``2>&-``: Python sets it to None) becomes /dev/null,
+    and the standard error drops failed writes (:class:`_BestEffort`). A closed standard error had
+    stopped every command with a progress bar; a closed standard output made the exit a traceback."""
+    if sys.stdout is None:
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 (the process's own stream, open until it ends)
+    if sys.stderr is None:
+        sys.stderr = open(os.devnull, "w")  # noqa: SIM115
+    sys.stderr = _BestEffort(sys.stderr)
 
 
 def exit_now(code: int) -> None:
