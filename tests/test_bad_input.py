@@ -21,12 +21,16 @@ from shapeservo import (
     evaluation,
 )
 from shapeservo import synthetic as syn
-from shapeservo.calibration import Board, calibrate, load_camera
+from shapeservo.calibration import Board, calibrate, load_camera, save_camera
+from shapeservo.goal import load_goal
 from shapeservo.perception import ArucoMatcher, KltMatcher, as_gray, open_source, quad_centres, template_from_photo
-from shapeservo.printable import MarkerSpec, check_spec
+from shapeservo.plots import figure_path
+from shapeservo.printable import MarkerSpec, check_spec, make_template
 from shapeservo.quality import LossThresholds
+from shapeservo.robots import Arm
 from shapeservo.scenario import load_scenario
 from shapeservo.sim import simulate
+from shapeservo.sweep import sweep
 
 SHEET = syn.a4_sheet()
 CAM = syn.default_camera()
@@ -38,6 +42,8 @@ GRIP = [syn.grid_patch(ROWS, COLS, side="left"), syn.grid_patch(ROWS, COLS, side
 PATCHES = [Patch.from_shape(g, TRUTH, np.eye(4)) for g in GRIP]
 POSES = np.stack([np.eye(4), np.eye(4)])
 PHOTO = np.full((480, 640), 128, np.uint8)
+BOARD = Board("chessboard", 9, 6, 0.03)
+SPEC = MarkerSpec("DICT_4X4_100", 0.01, IDS)
 
 
 def _with(a: np.ndarray, index: tuple[int, ...], value: float) -> np.ndarray:
@@ -658,6 +664,35 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         lambda: _core.from_pose_error(_with(np.zeros(6), (4,), np.nan)),
         "6 finite numbers",
     ),
+    # ---- wrong types and swapped arguments (each was an AttributeError or TypeError from deep inside)
+    ("save_camera swapped", lambda: save_camera("c.yaml", CAM), r"camera must be a Camera, got str 'c.yaml'"),  # type: ignore[arg-type]
+    ("Camera.save None", lambda: CAM.save(None), r"camera file must be a path"),  # type: ignore[arg-type]
+    ("pinhole str", lambda: Camera.pinhole("600", 640, 480), r"f_px must be a real number, got '600'"),  # type: ignore[arg-type]
+    ("pinhole True", lambda: Camera.pinhole(True, 640, 480), r"f_px must be a real number, got True"),
+    ("pinhole width str", lambda: Camera.pinhole(600.0, "640", 480), r"width must be an integer"),  # type: ignore[arg-type]
+    ("Template.write_npz None", lambda: SHEET.write_npz(None), r"template file must be a path"),  # type: ignore[arg-type]
+    ("controller 0-d patches", lambda: ShapeController(SHEET, np.array(1.0)), r"patches must be a list"),  # type: ignore[arg-type]
+    ("load_goal None", lambda: load_goal(None, SHEET), r"desired\.shape must be a path"),  # type: ignore[arg-type]
+    ("load_goal template str", lambda: load_goal("g.npz", "x"), r"template must be a Template, got str"),  # type: ignore[arg-type]
+    (
+        "load_scenario of an object",
+        lambda: load_scenario(CAM),  # type: ignore[arg-type]
+        r"scenario \(a built-in name or a TOML file\) must be a path .*, got Camera",
+    ),
+    ("sweep sets None", lambda: sweep("a4-sheet", seeds="0", sets=None, out="x"), r"sets must be a list"),  # type: ignore[arg-type]
+    ("sweep sets of lists", lambda: sweep("a4-sheet", seeds="0", sets=[[1]], out="x"), r"sets: \[1\] is not"),  # type: ignore[list-item]
+    ("sweep out None", lambda: sweep("a4-sheet", seeds="0", out=None), r"out must be a path"),  # type: ignore[arg-type]
+    ("figure without a suffix", lambda: figure_path("errors"), r"figure file 'errors': give a name ending in"),
+    ("calibrate board str", lambda: calibrate([PHOTO], "chessboard"), r"board must be a Board, got str"),  # type: ignore[arg-type]
+    ("calibrate images None", lambda: calibrate(None, BOARD), r"images must be a list"),  # type: ignore[arg-type]
+    ("ArucoMatcher spec str", lambda: ArucoMatcher("DICT_4X4_50"), r"spec must be a MarkerSpec, got str"),  # type: ignore[arg-type]
+    ("check_spec swapped", lambda: check_spec(SPEC, SHEET), r"template must be a Template, got MarkerSpec"),  # type: ignore[arg-type]
+    (
+        "make_template out None",
+        lambda: make_template(None, rows=2, cols=2, width=0.1, height=0.1),  # type: ignore[arg-type]
+        r"out must be a path",
+    ),
+    ("Arm.from_urdf None", lambda: Arm.from_urdf(None, "ee", name="left"), r"arm .left.: URDF file must be a path"),  # type: ignore[arg-type]
 ]
 
 

@@ -212,3 +212,15 @@ def test_cli_refuses_bad_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert not (tmp_path / "out").exists()
     assert main(["simulate", "no-such-scenario", "-q"]) == 2
     assert "available: a4-sheet" in capsys.readouterr().err
+
+
+def test_a_binary_file_or_an_overlong_name_is_one_error(tmp_path) -> None:
+    from shapeservo.sweep.spec import read_scenario
+
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00 not text")  # the sweep's reader raised UnicodeDecodeError
+    for read in (load_scenario, read_scenario):
+        with pytest.raises(ShapeServoError, match=r"bin\.toml: not UTF-8 text \(invalid start byte at byte 0\)"):
+            read(binary)
+        with pytest.raises(ShapeServoError, match=r"unknown built-in scenario 'xxxx"):  # was OSError ENAMETOOLONG
+            read("x" * 5000)

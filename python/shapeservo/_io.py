@@ -17,6 +17,7 @@ import errno
 import json
 import math
 import os
+import sys
 from collections.abc import Collection, Iterator
 from contextlib import contextmanager
 from os import PathLike
@@ -25,11 +26,39 @@ from typing import Any
 
 from shapeservo.errors import InputError, OutputError
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
 #: errnos of a write that failed for want of room or of a writable device: the output cannot be
 #: made here, whatever the input (other ``OSError``s pass through unchanged)
 WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
 
 __all__ = ["as_path", "atomic_dir", "atomic_file", "check_output", "json_clean", "write_errors_name", "write_json"]
+
+
+def is_file(path: Path) -> bool:
+    """``path.is_file()``, False where the name is one the system cannot look up (too long: ENAMETOOLONG,
+    which ``is_file`` raises)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
+def toml_document(raw: bytes, src: str) -> dict[str, Any]:
+    """The TOML document of a scenario file's bytes; an :class:`InputError` naming ``src`` when it is not
+    UTF-8 text, not TOML, or nested beyond the parser's recursion."""
+    try:
+        document: dict[str, Any] = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(f"scenario {src}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"scenario {src}: invalid TOML: {exc}") from exc
+    except RecursionError:
+        raise InputError(f"scenario {src}: arrays or tables nested too deeply") from None
+    return document
 
 
 def as_path(value: object, what: str) -> Path:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,6 +19,8 @@ UInt8Array = NDArray[np.uint8]  # gray images, 0-255
 #: The largest count (iterations, passes) the Python API passes on to the core: what an int64 holds,
 #: so that no OverflowError escapes the binding (the Rust core caps budgets lower where it needs to).
 MAX_COUNT = 2**63 - 1
+
+_T = TypeVar("_T")
 
 
 def float_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatArray:
@@ -117,6 +119,16 @@ def number(name: str, value: Any) -> float:
         return float(value)
     except OverflowError as exc:  # an int beyond float64
         raise InputError(f"{name} = {value} is too large for a float64") from exc
+
+
+def instance(name: str, value: Any, cls: type[_T]) -> _T:
+    """``value`` when it is a ``cls``; an :class:`InputError` naming ``name`` otherwise (a wrong object,
+    or two arguments given in each other's places, failed as an AttributeError deep inside)."""
+    if not isinstance(value, cls):
+        text = repr(value)
+        shown = text if len(text) <= 60 else text[:57] + "..."
+        raise InputError(f"{name} must be a {cls.__name__}, got {type(value).__name__} {shown}")
+    return value
 
 
 def choice(name: str, value: Any, options: Sequence[str]) -> str:

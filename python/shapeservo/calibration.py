@@ -19,9 +19,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shapeservo._camera_file import read_file_storage
-from shapeservo._io import atomic_file, write_json
+from shapeservo._io import as_path, atomic_file, write_json
 from shapeservo._load import read_json, regular_file
-from shapeservo._validate import FloatArray, UInt8Array, choice, integer, real
+from shapeservo._validate import FloatArray, UInt8Array, choice, instance, integer, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, OutputError
 
@@ -36,7 +36,10 @@ def save_camera(
 ) -> Path:
     """Writes the camera as OpenCV FileStorage YAML (.yaml/.yml/.xml) or JSON (.json), atomically; an existing
     file is an InputError unless ``overwrite``."""
-    path = Path(path)
+    camera = instance("camera", camera, Camera)
+    path = as_path(path, "camera file")
+    if rms is not None:
+        rms = real("rms", rms, 0.0)
     if path.suffix.lower() not in (*_YAML, ".json"):
         raise InputError(f"camera file {path}: use .yaml, .yml, .xml or .json")
     with atomic_file(path, overwrite=overwrite) as tmp:
@@ -244,6 +247,9 @@ def calibrate(
     """
     from shapeservo.perception import as_gray, read_gray
 
+    board = instance("board", board, Board)
+    if isinstance(images, str | bytes | PathLike) or not isinstance(images, Sequence):
+        raise InputError(f"images must be a list of image paths or arrays, got {type(images).__name__} {images!r}")
     names = (
         list(names)
         if names is not None

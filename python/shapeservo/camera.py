@@ -9,7 +9,7 @@ from typing import cast
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._validate import BoolArray, FloatArray, float_array, integer, points
+from shapeservo._validate import BoolArray, FloatArray, float_array, integer, points, real
 from shapeservo.errors import InputError
 
 _DIST_LENGTHS = (4, 5, 8, 12, 14)
@@ -111,6 +111,8 @@ class Camera:
     @classmethod
     def pinhole(cls, f_px: float, width: int, height: int) -> Camera:
         """An ideal camera with focal length f_px and the principal point at the image centre."""
+        f_px = real("f_px", f_px, 0.0, lo_open=True)
+        width, height = integer("width", width, 1), integer("height", height, 1)
         K = [[f_px, 0.0, width / 2.0], [0.0, f_px, height / 2.0], [0.0, 0.0, 1.0]]
         return cls(K, size=(width, height))
 

@@ -113,7 +113,11 @@ def checked_patches(template: Template, patches: Sequence[Patch | tuple[ArrayLik
         raise InputError(f"template must be a shapeservo.Template, got {type(template).__name__}")
     if isinstance(patches, str | bytes) or not isinstance(patches, Iterable):
         raise InputError(f"patches must be a list of Patch or (ids, points_ee) pairs, got {type(patches).__name__}")
-    checked = [_as_patch(k, p, template.n) for k, p in enumerate(patches)]
+    try:
+        items = list(patches)
+    except TypeError:  # a 0-d array is Iterable by its type but has no items
+        raise InputError(f"patches must be a list of Patch or (ids, points_ee) pairs, got {patches!r}") from None
+    checked = [_as_patch(k, p, template.n) for k, p in enumerate(items)]
     if not checked:
         raise InputError("shape control needs at least one patch")
     owner: dict[int, int] = {}

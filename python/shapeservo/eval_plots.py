@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from shapeservo._io import atomic_file
-from shapeservo.plots import COLUMN_IN, _plt, colour, paper_style
+from shapeservo.plots import COLUMN_IN, _plt, colour, figure_path, paper_style
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -76,6 +76,7 @@ def plot_match_counts(report: MatchCountReport, path: str | Path, *, overwrite: 
 
 def _save(fig: Figure, path: str | Path, *, overwrite: bool) -> Path:
     plt = _plt()
+    path = figure_path(path)
     with atomic_file(path, overwrite=overwrite) as tmp:
         fig.savefig(tmp)
     plt.close(fig)

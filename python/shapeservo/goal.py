@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Sequence
+from os import PathLike
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shapeservo import _core
-from shapeservo._validate import FloatArray
+from shapeservo._io import as_path
+from shapeservo._validate import FloatArray, instance
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
@@ -37,8 +39,9 @@ def template_of(spec: TemplateSpec, bending: float) -> Template:
     return Template(np.array(spec.points), tri, bending=bending)
 
 
-def load_goal(path: Path, template: Template) -> FloatArray:
+def load_goal(path: str | PathLike[str], template: Template) -> FloatArray:
     """The checked goal shape (n, 3), world frame (see the module docstring)."""
+    path, template = as_path(path, _KEY), instance("template", template, Template)
     if not path.is_file():
         raise InputError(f"{_KEY} = {str(path)!r}: no such file")
     try:

@@ -22,7 +22,17 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shapeservo._io import atomic_file
-from shapeservo._validate import BoolArray, FloatArray, IntArray, UInt8Array, float_array, id_array, integer, real
+from shapeservo._validate import (
+    BoolArray,
+    FloatArray,
+    IntArray,
+    UInt8Array,
+    float_array,
+    id_array,
+    instance,
+    integer,
+    real,
+)
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError, TrackingDivergedError
 from shapeservo.printable import MarkerSpec, aruco_dictionary, dictionary_size
@@ -196,6 +206,8 @@ class ArucoMatcher:
     ) -> None:
         if spec is None and dictionary is None:
             raise InputError("ArucoMatcher needs a MarkerSpec or a dictionary name")
+        if spec is not None:
+            spec = instance("spec", spec, MarkerSpec)
         self.dictionary = spec.dictionary if spec is not None else str(dictionary)
         self.lut = _id_map(spec, self.dictionary, n_particles)
         params = cv2.aruco.DetectorParameters()

@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from shapeservo._io import as_path
+from shapeservo.errors import InputError
 from shapeservo.viz.style import COLOURS
 
 if TYPE_CHECKING:
@@ -30,6 +32,19 @@ def _plt() -> Any:  # the matplotlib.pyplot module, imported on first use
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def figure_path(path: object) -> Path:
+    """``path`` as a Path whose suffix names a format matplotlib writes; an :class:`InputError` otherwise
+    (matplotlib's own was "Format '' is not supported", naming a temporary file)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    p = as_path(path, "figure file")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if p.suffix.lower().lstrip(".") not in formats:
+        listed = ", ".join(f".{f}" for f in sorted(formats))
+        raise InputError(f"figure file {str(p)!r}: give a name ending in an image format ({listed})")
+    return p
 
 
 def paper_style() -> dict[str, Any]:
@@ -81,6 +96,7 @@ def plot_errors(
     Iteration 0 is the start (the servo error of the initial shape); the servo error at iteration k is
     measured after the k-th step, the tracking error is that of the shape tracked at the k-th step.
     """
+    path = figure_path(path)
     plt = _plt()
     images = bool(result.detected_per_iteration)
     with plt.rc_context(paper_style()):
@@ -143,6 +159,7 @@ def _servo_panel(ax: Any, servo: np.ndarray, result: ServoResult, tolerance_mm: 
 def plot_shapes(result: ServoResult, setup: ServoSetup, path: str | Path) -> Path:
     """3D views (world frame, mm) at the start, two intermediate iterations and the end: the true current
     shape, the tracked shape (the loop's belief) and the true desired shape."""
+    path = figure_path(path)
     plt = _plt()
     true = result.trajectory["true"]
     tracked = result.trajectory["tracked"]

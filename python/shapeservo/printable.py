@@ -25,9 +25,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._io import atomic_file, check_output, write_errors_name, write_json
+from shapeservo._io import as_path, atomic_file, check_output, write_errors_name, write_json
 from shapeservo._load import read_json
-from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, integer, real
+from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, instance, integer, real
 from shapeservo.errors import InputError
 from shapeservo.template import Template
 
@@ -97,6 +97,7 @@ class MarkerSpec:
 
 def check_spec(template: Template, spec: MarkerSpec) -> None:
     """ShapeServoError unless ``spec`` fits ``template`` (ids unique, in the dictionary, one per particle)."""
+    template, spec = instance("template", template, Template), instance("markers", spec, MarkerSpec)
     size = dictionary_size(spec.dictionary)
     ids = np.asarray(spec.marker_ids)
     if ids.ndim != 1 or (ids.size and ids.dtype.kind not in "iu"):  # 0.5 was truncated to marker 0 when drawn
@@ -288,7 +289,7 @@ def make_template(
     if r * c > MAX_MARKERS:
         raise InputError(f"rows x cols = {r} x {c} = {r * c} markers: at most {MAX_MARKERS} (the largest dictionary)")
     ppm = real("dpi", dpi, 0.0, MAX_DPI, lo_open=True) / INCH
-    text = os.fspath(out)
+    text = os.fspath(as_path(out, "out"))
     last = text.replace(os.sep, "/").rsplit("/", 1)[-1]
     if last in ("", ".", ".."):
         raise InputError(

@@ -29,6 +29,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from shapeservo._io import as_path
 from shapeservo.errors import IkError, InputError
 
 __all__ = ["KUKA_LWR4_URDF", "Arm", "IkReason", "IkResult"]
@@ -151,7 +152,7 @@ class Arm:
                 f"arm {name!r}: only joints with nq == nv (revolute, prismatic) are supported, "
                 f"got nq={model.nq}, nv={model.nv}"
             )
-        if not model.existFrame(ee_frame):
+        if not isinstance(ee_frame, str) or not model.existFrame(ee_frame):
             raise InputError(f"arm {name!r}: model has no frame named {ee_frame!r}")
         self._model = pin.Model(model)
         self._data = self._model.createData()
@@ -192,7 +193,7 @@ class Arm:
             locked_joints: Joint names removed from the model, frozen at their
                 neutral value clipped into their limits (e.g. gripper fingers).
         """
-        urdf = Path(path)
+        urdf = as_path(path, f"arm {name!r}: URDF file")
         if not urdf.is_file():
             raise InputError(f"arm {name!r}: URDF file not found: {urdf}")
         try:

@@ -29,7 +29,6 @@ each arm's desired (and initial) patch pose moved and turned within the given bo
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -38,11 +37,7 @@ from typing import Any, cast
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
+from shapeservo._io import as_path, is_file, toml_document
 from shapeservo._validate import FloatArray
 from shapeservo.errors import InputError
 from shapeservo.scenario_schema import ControlTable, ScenarioFile, TrackerTable, VaryTable, WorldTable, validate
@@ -236,10 +231,10 @@ def builtin_names() -> list[str]:
 
 def load_scenario(name_or_path: str | Path, *, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """A built-in scenario by name, or a TOML file by path; ``overrides`` update top-level tables/keys."""
-    src = str(name_or_path)
+    src = str(as_path(name_or_path, "scenario (a built-in name or a TOML file)"))
     path = Path(src)
-    if src.endswith(".toml") or path.is_file():
-        if not path.is_file():
+    if src.endswith(".toml") or is_file(path):
+        if not is_file(path):
             raise InputError(f"scenario file not found: {src}")
         raw = path.read_bytes()
     else:
@@ -247,14 +242,7 @@ def load_scenario(name_or_path: str | Path, *, overrides: Mapping[str, Any] | No
         if src not in names:
             raise InputError(f"unknown built-in scenario {src!r}; available: {', '.join(names)}")
         raw = (_scenario_dir() / f"{src}.toml").read_bytes()
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError(f"scenario {src}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"scenario {src}: invalid TOML: {exc}") from exc
-    except RecursionError:
-        raise InputError(f"scenario {src}: arrays or tables nested too deeply") from None
+    data = toml_document(raw, src)
     overrides = _nested(overrides)
     if overrides:
         data = _merge(data, overrides)

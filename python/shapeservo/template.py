@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from shapeservo import _core
-from shapeservo._io import atomic_file
+from shapeservo._io import as_path, atomic_file
 from shapeservo._load import read_npz, scalar
 from shapeservo._validate import MAX_COUNT, FloatArray, IntArray, float_array, integer, number, points
 from shapeservo.errors import InputError
@@ -136,10 +136,10 @@ class Template:
             self.write_npz(tmp)
         return Path(path)
 
-    def write_npz(self, path: Path) -> None:
+    def write_npz(self, path: str | PathLike[str]) -> None:
         """Writes the NPZ of :meth:`save` to ``path`` in place (not atomically: for a writer that publishes
         it with other files, as ``make_template`` does)."""
-        with path.open("wb") as f:
+        with as_path(path, "template file").open("wb") as f:
             np.savez(f, format=_FORMAT, rest=self.rest, triangles=self.triangles, bending=self.bending)
 
     @classmethod

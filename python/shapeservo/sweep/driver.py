@@ -12,12 +12,12 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from shapeservo._io import atomic_file, json_clean, write_json
+from shapeservo._io import as_path, atomic_file, json_clean, write_json
 from shapeservo.errors import InputError, Terminated
 from shapeservo.sweep.resume import OUTPUTS, finished_summary, write_manifest
 from shapeservo.sweep.spec import (
@@ -107,6 +107,12 @@ def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str |
     twice = first_repeat(seed_list)
     if twice is not None:
         raise InputError(f"seeds: {twice} is given twice")
+    if isinstance(sets, str | bytes) or not isinstance(sets, Iterable):
+        raise InputError(f"sets must be a list of KEY=VALUE strings, got {type(sets).__name__} {sets!r}")
+    sets = list(sets)
+    wrong = next((s for s in sets if not isinstance(s, str | SetSpec)), None)
+    if wrong is not None:
+        raise InputError(f"sets: {wrong!r} is not a KEY=VALUE string")
     return _Grid(source, seed_list, [parse_set(s) if isinstance(s, str) else s for s in sets])
 
 
@@ -298,7 +304,7 @@ def sweep(
                 f"backend= is given with {', '.join(given + ['ray'] * (ray is not False))}: a backend brings its "
                 "own workers, time limit and run function; give one or the other"
             )
-    grid, out_dir = _grid(scenario, seeds, sets), Path(out)
+    grid, out_dir = _grid(scenario, seeds, sets), as_path(out, "out")
     up_to_date = finished_summary(out_dir, grid.source.fingerprint, grid.folders())
     if up_to_date is not None:  # its `reused` says so (the command line's last line)
         return up_to_date

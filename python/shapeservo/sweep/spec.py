@@ -34,6 +34,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from shapeservo._io import as_path, is_file, toml_document
 from shapeservo.errors import InputError
 
 if TYPE_CHECKING:
@@ -288,24 +289,20 @@ def resolve_scenario(name_or_path: str | Path) -> ScenarioSource:
 
 def read_scenario(name_or_path: str | Path) -> ScenarioSource:
     """Reads a built-in scenario (by name) or a TOML file (by path) as a document, not validated."""
-    src = str(name_or_path)
+    src = str(as_path(name_or_path, "scenario (a built-in name or a TOML file)"))
     path = Path(src)
-    if src.endswith(".toml") or path.is_file():
-        if not path.is_file():
+    if src.endswith(".toml") or is_file(path):
+        if not is_file(path):
             raise InputError(f"scenario file not found: {src}")
-        text = path.read_text()
+        raw = path.read_bytes()
         src = str(path.resolve())
-    elif "/" not in src and (builtin := _SCENARIOS / f"{src}.toml").is_file():
-        text = builtin.read_text()
+    elif "/" not in src and is_file(builtin := _SCENARIOS / f"{src}.toml"):
+        raw = builtin.read_bytes()
     else:
         from shapeservo.scenario import builtin_names
 
         raise InputError(f"unknown built-in scenario {src!r}; available: {', '.join(builtin_names())}")
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"scenario {src}: invalid TOML: {exc}") from exc
-    return ScenarioSource(src, document)
+    return ScenarioSource(src, toml_document(raw, src))
 
 
 def schema_keys() -> list[str]:
