@@ -23,7 +23,15 @@ from shapeservo import (
 from shapeservo import synthetic as syn
 from shapeservo.calibration import Board, calibrate, load_camera, save_camera
 from shapeservo.goal import load_goal
-from shapeservo.perception import ArucoMatcher, KltMatcher, as_gray, open_source, quad_centres, template_from_photo
+from shapeservo.perception import (
+    ArucoMatcher,
+    KltMatcher,
+    as_gray,
+    open_source,
+    quad_centres,
+    template_from_photo,
+    track_frames,
+)
 from shapeservo.plots import figure_path
 from shapeservo.printable import MarkerSpec, check_spec, make_template
 from shapeservo.quality import LossThresholds
@@ -692,6 +700,24 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         lambda: make_template(None, rows=2, cols=2, width=0.1, height=0.1),  # type: ignore[arg-type]
         r"out must be a path",
     ),
+    ("simulate setup str", lambda: simulate("a4-sheet", setup="a4-sheet"), r"setup must be a ServoSetup, got str"),  # type: ignore[arg-type]
+    (
+        "track_frames matcher str",
+        lambda: track_frames([("f", PHOTO)], SHEET, CAM, "aruco"),  # type: ignore[arg-type]
+        r"matcher must be an ArucoMatcher or a KltMatcher, got str",
+    ),
+    (
+        "track_frames frames None",
+        lambda: track_frames(None, SHEET, CAM, ArucoMatcher(dictionary="DICT_4X4_100")),  # type: ignore[arg-type]
+        r"frames must be \(name, image\) pairs",
+    ),
+    (
+        "eval_tracking_matches bytes",
+        lambda: evaluation.eval_tracking_matches(counts=b"\x03"),  # type: ignore[arg-type]
+        r"counts must be a list of numbers of matches, got bytes",
+    ),
+    ("board dictionary dict", lambda: Board("chessboard", 9, 7, 0.025, 0.0, {"a": 1}), r"board dictionary must be"),  # type: ignore[arg-type]
+    ("charuco unknown dictionary", lambda: Board("charuco", 5, 7, 0.04, 0.03, "DICT_9X9_1"), r"DICT_9X9_1"),
     ("Arm.from_urdf None", lambda: Arm.from_urdf(None, "ee", name="left"), r"arm .left.: URDF file must be a path"),  # type: ignore[arg-type]
 ]
 

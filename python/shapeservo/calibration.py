@@ -149,6 +149,12 @@ class Board:
         integer("board rows", self.rows, 3, 1000)
         real("board square", self.square)
         real("board marker", self.marker)
+        if not isinstance(self.dictionary, str):
+            raise InputError(f"board dictionary must be an ArUco dictionary name, got {self.dictionary!r}")
+        if self.kind == "charuco":
+            from shapeservo.printable import dictionary_size
+
+            dictionary_size(self.dictionary)  # an unknown name is refused here, not at the first detection
         if self.cols < 3 or self.rows < 3 or not self.square > 0:
             raise InputError("a board needs at least 3 x 3 squares of positive size")
         if self.kind == "charuco" and not 0 < self.marker < self.square:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from os import PathLike
 from pathlib import Path
@@ -319,6 +320,8 @@ def eval_tracking_matches(
     _check_sequence(frames, seed, max_curvature, min_frames=2)
     real("noise_sigma", noise_sigma, 0.0)
     integer("draws", draws, 1, MAX_FRAMES)
+    if isinstance(counts, str | bytes) or not isinstance(counts, Iterable):  # bytes b"\x03" read as [3]
+        raise InputError(f"counts must be a list of numbers of matches, got {type(counts).__name__} {counts!r}")
     cs = sorted({integer("a count of matches", c, 1, MAX_FRAMES) for c in counts})
     if not cs:
         raise InputError("counts must list at least one number of matches")

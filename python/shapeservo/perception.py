@@ -698,6 +698,12 @@ def track_frames(
     """
     from shapeservo.tracker import ShapeTracker
 
+    if not isinstance(matcher, ArucoMatcher | KltMatcher):
+        raise InputError(f"matcher must be an ArucoMatcher or a KltMatcher, got {type(matcher).__name__} {matcher!r}")
+    if isinstance(frames, str | bytes) or not isinstance(frames, Iterable):
+        raise InputError(f"frames must be (name, image) pairs, such as open_source(...) gives, got {frames!r}")
+    if tracker_kwargs is not None and not isinstance(tracker_kwargs, dict):
+        raise InputError(f"tracker_kwargs must be a dict of ShapeTracker options, got {type(tracker_kwargs).__name__}")
     tracker = ShapeTracker(template, camera, **(tracker_kwargs or {}))
     known_ids, known_points = _known(known_ids, known_points, template.n)
     shapes: list[np.ndarray] = []

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from shapeservo._validate import FloatArray, integer
+from shapeservo._validate import FloatArray, instance, integer
 from shapeservo.desired import infer_branch
 from shapeservo.errors import InputError, WorldError
 from shapeservo.scenario import Scenario, load_scenario
@@ -121,6 +121,7 @@ def simulate(
         check_output(out_dir, overwrite=overwrite, outputs=RUN_FILES)
     drawn = None
     if setup is not None:
+        instance("setup", setup, ServoSetup)
         if s.vary.active:
             raise InputError(
                 "setup= is given, but the scenario draws its conditions per seed ([vary]): pass the scenario alone"
