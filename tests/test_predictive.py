@@ -60,6 +60,17 @@ def test_bad_input_is_refused(a4) -> None:
         c.step(a4.initial_shape, a4.desired_shape, a4.camera_from_ee(a4.q_initial)[:1])
     with pytest.raises(InputError, match="shape control needs at least one patch"):
         PredictiveController(a4.model_template, [])
+    # predict and goal_poses of wrong arguments: the core's own TypeError, or an IndexError
+    poses = a4.camera_from_ee(a4.q_initial)
+    with pytest.raises(InputError, match=r"shape must be a real numeric array, got dtype <U1"):
+        c.predict("x", [poses])  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"path must be a non-empty list of the grippers' poses, got str"):
+        c.predict(a4.initial_shape, "x")  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"path\[1\] has 1 poses for 2 patches"):
+        c.predict(a4.initial_shape, [poses, poses[:1]])
+    with pytest.raises(InputError, match=r"desired must be"):
+        c.goal_poses(None)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(c.predict(a4.initial_shape, [poses]), c.predict(a4.initial_shape, [poses]))
 
 
 def test_step_limits_that_would_stall_the_planner_are_refused(a4) -> None:

@@ -171,9 +171,7 @@ class PredictiveController:
         n = self.template.n
         x = points("tracked", tracked, n)
         d = points("desired", desired, n)
-        poses = transforms("camera_from_ee", camera_from_ee)
-        if len(poses) != len(self.patches):
-            raise InputError(f"camera_from_ee has {len(poses)} poses for {len(self.patches)} patches")
+        poses = self._poses("camera_from_ee", camera_from_ee)
         goal = self.goal_poses(d)
         while self._plan.vias and self._at(poses, self._plan.vias[0]):
             self._plan.vias.pop(0)
@@ -191,6 +189,7 @@ class PredictiveController:
 
     def goal_poses(self, desired: FloatArray) -> FloatArray:
         """Every gripper's pose (m, 4, 4) that puts its grasp onto ``desired``."""
+        desired = points("desired", desired, self.template.n)
         return np.stack([_core.rigid_fit(p.points_ee, np.ascontiguousarray(desired[p.ids])) for p in self.patches])
 
     # ------------------------------------------------------------------------------------------ motion
@@ -252,12 +251,26 @@ class PredictiveController:
 
     # ------------------------------------------------------------------------------------------ planning
 
+    def _poses(self, name: str, value: ArrayLike) -> FloatArray:
+        poses = transforms(name, value)
+        if len(poses) != len(self.patches):
+            raise InputError(f"{name} has {len(poses)} poses for {len(self.patches)} patches")
+        return poses
+
     def _pins(self, poses: FloatArray) -> FloatArray:
         held = [p.points_ee @ t[:3, :3].T + t[:3, 3] for p, t in zip(self.patches, poses, strict=True)]
         return np.ascontiguousarray(np.concatenate([*held, self.fixed_points]))
 
     def predict(self, shape: FloatArray, path: list[FloatArray]) -> FloatArray:
-        """The model's shape after following ``path`` quasi-statically from ``shape``."""
+        """The model's shape after following ``path`` (a list of the grippers' poses, each (m, 4, 4))
+        quasi-statically from ``shape``."""
+        shape = points("shape", shape, self.template.n)
+        if isinstance(path, np.ndarray) or not isinstance(path, list) or not path:
+            raise InputError(f"path must be a non-empty list of the grippers' poses, got {type(path).__name__}")
+        return self._predict(shape, [self._poses(f"path[{k}]", poses) for k, poses in enumerate(path)])
+
+    def _predict(self, shape: FloatArray, path: list[FloatArray]) -> FloatArray:
+        """:meth:`predict` of checked arguments (the planner's own, many per step)."""
         stride = max(1, self.params.stride)
         keep = path[stride - 1 :: stride]
         if not keep or keep[-1] is not path[-1]:
@@ -342,7 +355,7 @@ class PredictiveController:
 
     def _search(self, x: FloatArray, d: FloatArray, poses: FloatArray, goal: FloatArray) -> _Plan:
         """The best excursion (or staying put) by predicted final distance to ``d``."""
-        stay = self.predict(x, [goal])
+        stay = self._predict(x, [goal])
         staying = _Plan([], stay, _rms(stay, d))
         dirs = self._directions(x, d, poses, goal)
         better = self._better(x, d, poses, goal, self._candidates(poses, dirs), staying.cost)
@@ -365,7 +378,7 @@ class PredictiveController:
         out = []
         for vias in candidates:
             path = self._path(poses, [*vias, goal])
-            pred = self.predict(x, path)
+            pred = self._predict(x, path)
             cost = _rms(pred, d) + self.params.step_cost_m * len(path)
             if cost < bar:
                 out.append((_Plan(vias, pred, cost), path))
