@@ -64,9 +64,11 @@ def test_the_verdict_sees_a_torn_folder(tmp_path: Path) -> None:
     assert kt.verdict(tmp_path / "nothing") == "absent"
 
 
-def test_sigterm_ends_a_command_as_ctrl_c_does(tmp_path: Path) -> None:
-    # SIGTERM (a batch scheduler's time limit, `timeout`) ended the process at once and left the hidden
-    # temporary of the recording beside it
+@pytest.mark.parametrize(("name", "code"), [("SIGTERM", 143), ("SIGHUP", 129), ("SIGHUP under nohup", 143)])
+def test_sigterm_and_sighup_end_a_command_as_ctrl_c_does(tmp_path: Path, name: str, code: int) -> None:
+    # SIGTERM (a batch scheduler's time limit, `timeout`) and SIGHUP (the terminal closed) ended the
+    # process at once and left the hidden temporaries of the run folder and the recording beside them;
+    # under nohup (SIGHUP ignored) the run goes on until SIGTERM ends it
     import signal
     import subprocess
     import time
@@ -74,13 +76,19 @@ def test_sigterm_ends_a_command_as_ctrl_c_does(tmp_path: Path) -> None:
     rec = tmp_path / "out" / "run.rrd"
     cmd = [sys.executable, "-m", "shapeservo", "simulate", "a4-sheet", "--iterations", "100000"]
     cmd += ["--set", "tolerance_mm=1e-9", "--out", str(tmp_path / "out" / "run"), "--record", str(rec), "-q"]
-    child = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    nohup = name.endswith("nohup")
+    ignore_hup = (lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN)) if nohup else None
+    child = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, preexec_fn=ignore_hup)
     deadline = time.monotonic() + 60
     while not list((tmp_path / "out").glob(".run.rrd.tmp-*")) and time.monotonic() < deadline:
         time.sleep(0.05)  # the recording is being written: the run has started
     assert child.poll() is None, child.stderr.read() if child.stderr else ""
-    child.send_signal(signal.SIGTERM)
+    child.send_signal(signal.SIGHUP if name.startswith("SIGHUP") else signal.SIGTERM)
+    if nohup:
+        time.sleep(1.0)
+        assert child.poll() is None, "nohup's SIGHUP ended the run"
+        child.send_signal(signal.SIGTERM)
     _, err = child.communicate(timeout=30)
-    assert child.returncode == 143, err
-    assert err.strip().splitlines()[-1] == "shapeservo: terminated (SIGTERM)", err
+    assert child.returncode == code, err
+    assert err.strip().splitlines()[-1] == f"shapeservo: terminated ({'SIGHUP' if code == 129 else 'SIGTERM'})", err
     assert list((tmp_path / "out").iterdir()) == [], "no output and no temporary left"

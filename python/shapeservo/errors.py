@@ -100,6 +100,12 @@ class CameraError(RunError):
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM (``kill``, a batch scheduler's time limit, ``timeout``) in the ``shapeservo`` program or a
-    sweep: raised where the program is, so that every output being written is removed as on Ctrl-C (the
-    default action ended the process at once and left the temporaries of atomic outputs behind). Not a
-    ShapeServoError: a ``KeyboardInterrupt``, which the command line reports with exit status 143."""
+    sweep, or SIGHUP in the program (its terminal closed; not under ``nohup``, which ignores it): raised
+    where the program is, so that every output being written is removed as on Ctrl-C (the default
+    action ended the process at once and left the temporaries of atomic outputs behind). Not a
+    ShapeServoError: a ``KeyboardInterrupt``, which the command line reports with exit status 128 plus
+    the signal's number (143 for SIGTERM, 129 for SIGHUP). ``signum``: the signal."""
+
+    def __init__(self, signum: int = 15) -> None:
+        super().__init__(signum)
+        self.signum = signum

@@ -3,8 +3,8 @@
 Exit codes: 0 success; 1 a run that failed (did not converge, lost tracking, a
 run-time error, standard output on a full disk); 2 bad input (a one-line ``shapeservo: error: ...``
 on stderr, never a traceback); 130 interrupted by Ctrl-C; 141 standard output closed by its reader
-(``| head``: nothing more is printed, as a program that SIGPIPE ends); 143 ended by SIGTERM
-(outputs removed as on Ctrl-C).
+(``| head``: nothing more is printed, as a program that SIGPIPE ends); 143 ended by SIGTERM and 129
+by SIGHUP (its terminal closed, unless under ``nohup``), outputs removed as on Ctrl-C.
 
 The ``shapeservo`` program is :func:`console`: :func:`main`, then an exit that skips the
 interpreter's teardown (:func:`exit_now`). Tests and scripts call :func:`main`, which returns.
@@ -126,9 +126,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ShapeServoError as exc:
         print(f"shapeservo: error: {exc}", file=sys.stderr)
         return 1
-    except Terminated:
-        print("shapeservo: terminated (SIGTERM)", file=sys.stderr)
-        return 143
+    except Terminated as exc:
+        print(f"shapeservo: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("shapeservo: interrupted", file=sys.stderr)
         return 130
@@ -155,7 +155,7 @@ def _discard_stdout() -> None:
 
 
 def _terminate(signum: int, frame: object) -> None:
-    raise Terminated
+    raise Terminated(signum)
 
 
 def console() -> None:
@@ -166,7 +166,7 @@ def console() -> None:
     Pydantic plugins are off unless ``PYDANTIC_DISABLE_PLUGINS`` says otherwise: looking for them
     scans the entry points of every installed distribution (20 ms before a scenario can be
     validated), and the scenario models are this package's own. SIGTERM ends a command as Ctrl-C does (outputs
-    removed; exit status 143). OpenCV logs errors only unless
+    removed; exit status 143), and so does SIGHUP (129) unless it is ignored (``nohup``). OpenCV logs errors only unless
     ``OPENCV_LOG_LEVEL`` says otherwise: its warnings (a camera index that does not open, an image
     it cannot decode) would print lines of their own beside the one that names the problem; for the
     same reason its FFmpeg backend logs only fatal errors unless ``OPENCV_FFMPEG_LOGLEVEL`` says
@@ -176,6 +176,8 @@ def console() -> None:
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "8")  # AV_LOG_FATAL
     signal.signal(signal.SIGTERM, _terminate)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:  # nohup's ignore stands
+        signal.signal(signal.SIGHUP, _terminate)
     exit_now(main())
 
 

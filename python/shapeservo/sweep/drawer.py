@@ -47,6 +47,7 @@ def _serve(conn: Connection, layout: Layout | None) -> None:
     """The drawing process: imports matplotlib and builds the figure of ``layout``, then draws the one
     figure it is sent (or exits on EOF)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's; it ends this process
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # so is a closed terminal
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the driver's terminate() ends it (no inherited handler)
     _import_matplotlib()
     frame = None

@@ -49,6 +49,7 @@ def _init_worker() -> None:
     the driver's SIGTERM handler), the core runs single-threaded, and the worker exits when the driver
     is gone (killed without its clean-up)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal: the driver stops the sweep and ends this
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     os.environ.update(WORKER_ENV)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
