@@ -35,6 +35,7 @@ from shapeservo.perception import (
 from shapeservo.plots import figure_path
 from shapeservo.printable import MarkerSpec, check_spec, make_template
 from shapeservo.quality import LossThresholds
+from shapeservo.render import Renderer
 from shapeservo.robots import Arm
 from shapeservo.scenario import load_scenario
 from shapeservo.sim import simulate
@@ -704,7 +705,7 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
     (
         "track_frames matcher str",
         lambda: track_frames([("f", PHOTO)], SHEET, CAM, "aruco"),  # type: ignore[arg-type]
-        r"matcher must be an ArucoMatcher or a KltMatcher, got str",
+        r"matcher must have a match\(gray\) method \(an ArucoMatcher or a KltMatcher\), got str",
     ),
     (
         "track_frames frames None",
@@ -718,6 +719,8 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
     ),
     ("board dictionary dict", lambda: Board("chessboard", 9, 7, 0.025, 0.0, {"a": 1}), r"board dictionary must be"),  # type: ignore[arg-type]
     ("charuco unknown dictionary", lambda: Board("charuco", 5, 7, 0.04, 0.03, "DICT_9X9_1"), r"DICT_9X9_1"),
+    ("Renderer swapped", lambda: Renderer(SPEC, SHEET, CAM), r"template must be a Template, got MarkerSpec"),  # type: ignore[arg-type]
+    ("Renderer background 300", lambda: Renderer(SHEET, SPEC, CAM, background=300), r"background = 300 is out of"),
     ("Arm.from_urdf None", lambda: Arm.from_urdf(None, "ee", name="left"), r"arm .left.: URDF file must be a path"),  # type: ignore[arg-type]
 ]
 

@@ -149,7 +149,7 @@ class Board:
         integer("board rows", self.rows, 3, 1000)
         real("board square", self.square)
         real("board marker", self.marker)
-        if not isinstance(self.dictionary, str):
+        if not isinstance(self.dictionary, str | None) or (self.kind == "charuco" and self.dictionary is None):
             raise InputError(f"board dictionary must be an ArUco dictionary name, got {self.dictionary!r}")
         if self.kind == "charuco":
             from shapeservo.printable import dictionary_size

@@ -698,8 +698,10 @@ def track_frames(
     """
     from shapeservo.tracker import ShapeTracker
 
-    if not isinstance(matcher, ArucoMatcher | KltMatcher):
-        raise InputError(f"matcher must be an ArucoMatcher or a KltMatcher, got {type(matcher).__name__} {matcher!r}")
+    if not callable(getattr(matcher, "match", None)):  # an ArucoMatcher, a KltMatcher or one of the caller's
+        raise InputError(
+            f"matcher must have a match(gray) method (an ArucoMatcher or a KltMatcher), got {type(matcher).__name__}"
+        )
     if isinstance(frames, str | bytes) or not isinstance(frames, Iterable):
         raise InputError(f"frames must be (name, image) pairs, such as open_source(...) gives, got {frames!r}")
     if tracker_kwargs is not None and not isinstance(tracker_kwargs, dict):

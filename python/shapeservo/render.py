@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._validate import BoolArray, FloatArray, UInt8Array, points
+from shapeservo._validate import BoolArray, FloatArray, UInt8Array, instance, integer, points, real
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
 from shapeservo.printable import MarkerSpec, SheetLayout, render_sheet, sheet_layout
@@ -116,6 +116,10 @@ class Renderer:
         back_gray: int = 180,
         interpolation: str = "linear",
     ) -> None:
+        template, spec = instance("template", template, Template), instance("spec", spec, MarkerSpec)
+        camera = instance("camera", camera, Camera)
+        step, texture_ppm = real("step", step, 0.0, lo_open=True), real("texture_ppm", texture_ppm, 0.0, lo_open=True)
+        background, back_gray = integer("background", background, 0, 255), integer("back_gray", back_gray, 0, 255)
         if camera.size is None:
             raise InputError("the renderer needs the camera's image size")
         self.template, self.spec, self.camera = template, spec, camera
