@@ -236,6 +236,28 @@ def test_two_threads_on_one_tracker_get_tracker_busy_error(camera) -> None:
     assert tracker.track(*args, **known).iterations == 3000, "usable again afterwards"
 
 
+def test_two_threads_on_one_controller_get_tracker_busy_error() -> None:
+    # the second thread's step raised pyo3's bare "RuntimeError: Already borrowed"
+    from shapeservo import Patch, ShapeController
+
+    t = Template.grid(100, 100, 0.6, 0.6)
+    grasp = np.eye(4)
+    grasp[2, 3] = 0.5
+    patches = [Patch.from_shape(np.array(ids), t.rest, grasp) for ids in ([0, 1, 100], [9999, 9998, 9899])]
+    controller = ShapeController(t, patches, solver_iters=10000)  # a step of about 0.8 s
+    lift = np.array([0.0, 0.0, 0.5])
+    args = (t.rest + lift, syn.cylinder_bend(t.rest, 3.0) + lift, np.stack([grasp, grasp]))
+    done: list[object] = []
+    first = threading.Thread(target=lambda: done.append(controller.step(*args)))
+    first.start()
+    time.sleep(0.1)
+    assert first.is_alive(), "the first step should still be running"
+    with pytest.raises(TrackerBusyError, match="this controller is in use by another thread"):
+        controller.step(*args)
+    first.join()
+    assert len(done) == 1, "the first step is not disturbed"
+
+
 def _max_gap_while(work) -> tuple[float, float]:
     """Runs `work` in a thread; returns (its duration, the longest stall of this thread meanwhile)."""
     worker = threading.Thread(target=work)

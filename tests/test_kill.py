@@ -77,8 +77,10 @@ def test_sigterm_and_sighup_end_a_command_as_ctrl_c_does(tmp_path: Path, name: s
     cmd = [sys.executable, "-m", "shapeservo", "simulate", "a4-sheet", "--iterations", "100000"]
     cmd += ["--set", "tolerance_mm=1e-9", "--out", str(tmp_path / "out" / "run"), "--record", str(rec), "-q"]
     nohup = name.endswith("nohup")
-    ignore_hup = (lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN)) if nohup else None
-    child = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, preexec_fn=ignore_hup)
+    hup = signal.SIG_IGN if nohup else signal.SIG_DFL  # as a terminal's session has it (pytest may run under nohup)
+    child = subprocess.Popen(
+        cmd, stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGHUP, hup)
+    )
     deadline = time.monotonic() + 60
     while not list((tmp_path / "out").glob(".run.rrd.tmp-*")) and time.monotonic() < deadline:
         time.sleep(0.05)  # the recording is being written: the run has started

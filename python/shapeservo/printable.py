@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from shapeservo._io import as_path, atomic_file, check_output, write_errors_name, write_json
+from shapeservo._io import atomic_file, check_output, write_errors_name, write_json
 from shapeservo._load import read_json
 from shapeservo._validate import FloatArray, IntArray, UInt8Array, id_array, instance, integer, real
 from shapeservo.errors import InputError
@@ -289,7 +289,9 @@ def make_template(
     if r * c > MAX_MARKERS:
         raise InputError(f"rows x cols = {r} x {c} = {r * c} markers: at most {MAX_MARKERS} (the largest dictionary)")
     ppm = real("dpi", dpi, 0.0, MAX_DPI, lo_open=True) / INCH
-    text = os.fspath(as_path(out, "out"))
+    if isinstance(out, bool) or not isinstance(out, str | os.PathLike):
+        raise InputError(f"out must be a path (str or os.PathLike), got {type(out).__name__} {out!r}")
+    text = os.fspath(out)  # as given: a Path would drop the trailing "/." that names a folder
     last = text.replace(os.sep, "/").rsplit("/", 1)[-1]
     if last in ("", ".", ".."):
         raise InputError(

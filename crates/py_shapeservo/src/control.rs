@@ -5,7 +5,9 @@ use pbd_core::procrustes::rigid_fit as core_rigid_fit;
 use pbd_core::{se3, ControlParams, Error, Patch, ShapeController, Vec3};
 use pyo3::prelude::*;
 
-use crate::convert::{bad_input, ids, points, points_to_py, pose, pose_to_py, poses, poses_to_py, run, CoreError};
+use crate::convert::{
+    bad_input, busy, ids, points, points_to_py, pose, pose_to_py, poses, poses_to_py, run, CoreError,
+};
 use crate::template::TemplateCore;
 
 /// (predicted, camera_from_target, camera_from_next, errors (M, 6), snapped).
@@ -56,17 +58,19 @@ impl ControllerCore {
         Ok(Self { inner })
     }
 
-    /// One control step.
+    /// One control step. A step of the same controller already running in another thread is a
+    /// `TrackerBusyError` (pyo3's own borrow check raised a bare `RuntimeError: Already borrowed`).
     fn step<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         tracked: PyReadonlyArray2<'_, f64>,
         desired: PyReadonlyArray2<'_, f64>,
         camera_from_ee: PyReadonlyArray3<'_, f64>,
     ) -> PyResult<Step<'py>> {
+        let py = slf.py();
+        let mut this = slf.try_borrow_mut().map_err(|_| busy("controller"))?;
         let (tracked, desired) = (points(&tracked, "tracked")?, points(&desired, "desired")?);
         let current = poses(&camera_from_ee, "camera_from_ee")?;
-        let controller = &mut self.inner;
+        let controller = &mut this.inner;
         let (commands, snapped) = run(py, || {
             let commands = controller.step(&tracked, &desired, &current)?;
             Ok((commands, controller.snapped()))
@@ -76,7 +80,7 @@ impl ControllerCore {
         let errors: Vec<Vec3> = commands.iter().flat_map(|c| [c.error.0, c.error.1]).collect();
         let errors = points_to_py(py, &errors).reshape([commands.len(), 6])?;
         Ok((
-            points_to_py(py, self.inner.predicted()),
+            points_to_py(py, this.inner.predicted()),
             poses_to_py(py, &targets),
             poses_to_py(py, &nexts),
             errors,
