@@ -123,6 +123,28 @@ def test_the_pool_forks_only_before_the_core_used_its_threads() -> None:
     assert done.stdout.split() == ["False", "True", "True", "False"]
 
 
+_AFTER_A_SWEEP = """
+import sys, threading
+from shapeservo.sweep import sweep
+from shapeservo.sweep.procs import fork_is_safe
+if __name__ == "__main__":
+    for k in range(2):
+        sweep("a4-sheet", seeds="0-1", sets=["iterations=3"], out=f"{sys.argv[1]}/s{k}", workers=2, progress=True)
+        print(threading.active_count(), fork_is_safe())
+"""
+
+
+def test_a_second_sweep_forks_its_workers_as_the_first_did(tmp_path) -> None:
+    # tqdm's monitor thread, started with the first progress bar, outlived it: fork_is_safe() was False
+    # from then on, so every later sweep in the process spawned its workers
+    script = tmp_path / "two.py"
+    script.write_text(_AFTER_A_SWEEP)
+    done = subprocess.run(
+        [sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert done.stdout.split() == ["1", "True", "1", "True"], done.stderr
+
+
 def test_the_drawing_process_draws_and_hands_its_failure_to_the_driver(finished, tmp_path, monkeypatch) -> None:
     import errno
 

@@ -269,9 +269,9 @@ def calibrate(
     for item in images:  # every file before the bar starts (and OpenCV, which would log a line of its own)
         if isinstance(item, (str, Path)) and not Path(item).is_file():
             raise InputError(f"cannot read image {item}: it does not exist or is not a file")
-    from tqdm import tqdm
+    from shapeservo._progress import bar
 
-    pairs = tqdm(
+    pairs = bar(
         zip(names, images, strict=True), total=len(names), desc="finding the board", unit="view", disable=not progress
     )
     for name, item in pairs:

@@ -329,7 +329,7 @@ def eval_tracking_matches(
     camera = default_camera()
     view = RenderedView(seq.template, camera, list(seq.patches), reference_shape=seq.shapes[0], noise_sigma=noise_sigma)
     rng = np.random.default_rng(seed)
-    from tqdm import tqdm
+    from shapeservo._progress import bar as tqdm
 
     dets, t_render, t_det, det_err = [], [], [], []
     for truth in tqdm(seq.shapes, desc="rendering and detecting", unit="frame", disable=not progress):

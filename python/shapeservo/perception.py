@@ -721,9 +721,9 @@ def track_frames(
     restart = True  # the next frame starts from scratch (the first, or the one after a lost frame)
     it = frames
     if progress:
-        from tqdm import tqdm
+        from shapeservo._progress import bar
 
-        it = tqdm(frames, total=total, unit="frame", desc="tracking")
+        it = bar(frames, total=total, unit="frame", desc="tracking")
     for name, frame in it:
         flag, match, res, frame_lost = "", None, None, False
         if known_points is not None and known_points.ndim == 3 and len(shapes) >= len(known_points):

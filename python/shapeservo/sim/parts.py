@@ -74,9 +74,9 @@ def progress_bar(on: bool, total: int, name: str) -> tqdm[NoReturn] | None:
     """A tqdm bar of ``total`` iterations labelled ``name``, or None when ``on`` is False."""
     if not on:
         return None
-    from tqdm import tqdm
+    from shapeservo._progress import bar
 
-    return tqdm(total=total, desc=name, unit="it")
+    return bar(total=total, desc=name, unit="it")  # type: ignore[no-any-return]
 
 
 @contextmanager

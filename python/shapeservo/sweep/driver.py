@@ -243,7 +243,7 @@ def _execute(out: Path, todo: list[RunSpec], backend: Backend, *, total: int, fa
 
     if todo and isinstance(backend, ProcessPool):
         backend.start()
-    from tqdm import tqdm
+    from shapeservo._progress import bar as tqdm
 
     with tqdm(total=total, initial=total - len(todo), unit="run", disable=not progress, file=sys.stderr) as bar:
         bar.set_postfix(failed=failed)
