@@ -75,3 +75,32 @@ def test_eval_sft_writes_its_per_frame_figure(tmp_path: Path) -> None:
     assert main(["eval-sft", str(data), "--out", str(out)]) == 0
     png = cv2.imread(str(out.with_suffix(".png")))
     assert png is not None and png.shape[1] > 800
+
+
+_INTERRUPTED_IMPORT = """
+import os, signal, sys, threading
+from shapeservo.plots import _plt, load_matplotlib
+threading.Timer(0.03, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+try:
+    load_matplotlib()  # about 0.3 s: Ctrl-C lands inside it
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("interrupted")
+fig = _plt().figure()
+fig.savefig(sys.argv[1])
+print("drawn")
+"""
+
+
+def test_a_figure_after_ctrl_c_interrupted_the_first_matplotlib_import(tmp_path: Path) -> None:
+    # the half-initialised matplotlib modules it left made every later figure fail
+    # ("module 'matplotlib' has no attribute 'get_data_path'"), and a later sweep lost its sweep.png
+    import subprocess
+    import sys
+
+    out = tmp_path / "after.png"
+    done = subprocess.run(
+        [sys.executable, "-c", _INTERRUPTED_IMPORT, str(out)], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.stdout.split() == ["interrupted", "drawn"], done.stderr
+    assert cv2.imread(str(out)) is not None

@@ -6,6 +6,8 @@ legends that name every colour and line, integer iteration ticks starting at ite
 
 from __future__ import annotations
 
+import importlib
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +27,29 @@ _FLOOR_MM = 1e-4
 PAGE_IN = 7.2
 
 
+#: The matplotlib modules every figure here needs, imported together by :func:`load_matplotlib`.
+_MATPLOTLIB = ("matplotlib", "matplotlib.backend_bases", "matplotlib.figure", "matplotlib.backends.backend_agg")
+
+
+def load_matplotlib() -> None:
+    """Imports matplotlib's core (:data:`_MATPLOTLIB`) once. An import that Ctrl-C interrupts leaves no
+    half-initialised matplotlib module behind: those it left made every later figure in the process fail
+    ("module 'matplotlib' has no attribute 'get_data_path'", and a sweep without its sweep.png)."""
+    if all(name in sys.modules for name in _MATPLOTLIB):
+        return
+    before = set(sys.modules)
+    try:
+        for name in _MATPLOTLIB:
+            importlib.import_module(name)
+    except BaseException:
+        for name in set(sys.modules) - before:
+            if name.partition(".")[0] in ("matplotlib", "mpl_toolkits"):
+                del sys.modules[name]
+        raise
+
+
 def _plt() -> Any:  # the matplotlib.pyplot module, imported on first use
+    load_matplotlib()
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,6 +61,7 @@ def _plt() -> Any:  # the matplotlib.pyplot module, imported on first use
 def figure_path(path: object) -> Path:
     """``path`` as a Path whose suffix names a format matplotlib writes; an :class:`InputError` otherwise
     (matplotlib's own was "Format '' is not supported", naming a temporary file)."""
+    load_matplotlib()
     from matplotlib.backend_bases import FigureCanvasBase
 
     p = as_path(path, "figure file")

@@ -370,6 +370,9 @@ def _write_png(path: Path, img: np.ndarray, dpi: float) -> None:
 
 
 def _write_pdf(path: Path, img: np.ndarray, layout: SheetLayout) -> None:
+    from shapeservo.plots import load_matplotlib
+
+    load_matplotlib()
     import matplotlib
 
     matplotlib.use("Agg", force=False)

@@ -53,6 +53,9 @@ class Frame:
     """
 
     def __init__(self, layout: Layout, *, warm: bool = False) -> None:
+        from shapeservo.plots import load_matplotlib
+
+        load_matplotlib()
         from matplotlib.figure import Figure
         from matplotlib.ticker import LogFormatter, NullLocator
 
