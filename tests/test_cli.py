@@ -288,6 +288,31 @@ def test_a_run_survives_a_standard_stream_it_cannot_write(tmp_path, redirect: st
     assert "Traceback" not in done.stderr + done.stdout
 
 
+def test_a_relative_out_in_a_deleted_current_folder_is_one_line(tmp_path) -> None:
+    # os.getcwd() raised FileNotFoundError: a traceback
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    py = shlex.quote(sys.executable)
+    command = f"cd {gone} && rmdir {gone} && {py} -m shapeservo simulate a4-sheet --iterations 2 --out rel -q"
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2
+    message = "cannot write rel: the current folder no longer exists (give an absolute path)"
+    assert done.stderr == f"shapeservo: error: {message}\n"
+
+
+def test_running_out_of_file_descriptors_is_one_line(tmp_path) -> None:
+    # a sweep under `ulimit -n 16` failed with an OSError traceback from the pool's pipes, and where a first
+    # worker had started before the second's pipe failed, the process then waited for it forever at exit
+    py = shlex.quote(sys.executable)
+    command = f"ulimit -n 16; {py} -m shapeservo sweep a4-sheet --seeds 0-10 --out {tmp_path / 's'} --workers 2 -q"
+    done = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120, check=False)
+    if done.returncode == 0:  # a system whose interpreter needs fewer descriptors: the sweep simply ran
+        assert (tmp_path / "s" / "summary.json").is_file()
+    else:
+        assert done.returncode == 1
+        assert done.stderr == "shapeservo: error: Too many open files: raise the limit (ulimit -n)\n"
+
+
 @pytest.mark.parametrize(
     ("command", "message"),
     [

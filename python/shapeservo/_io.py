@@ -106,7 +106,10 @@ def check_output(
                 f"output folder {p} holds {foreign[0]!r}{more}, which this command does not write: it is not "
                 "replaced, even with --overwrite (overwrite=True); give another folder"
             )
-    parent = p.absolute().parent
+    try:
+        parent = p.absolute().parent
+    except FileNotFoundError:  # a relative path, and the current folder was deleted
+        raise InputError(f"cannot write {p}: the current folder no longer exists (give an absolute path)") from None
     existing = parent
     while not existing.exists():
         existing = existing.parent

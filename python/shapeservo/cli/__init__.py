@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
+import errno
 import importlib
 import os
 import signal
@@ -136,6 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _discard_stdout()
         return 141
     except OSError as exc:  # the package's own outputs raise OutputError: this is a standard stream
+        if exc.errno in (errno.EMFILE, errno.ENFILE):  # from wherever it ran out (a pipe, a font file)
+            print(f"shapeservo: error: {exc.strerror}: raise the limit (ulimit -n)", file=sys.stderr)
+            return 1
         if exc.errno not in WRITE_ERRNOS or exc.filename is not None:
             raise
         _discard_stdout()

@@ -51,6 +51,7 @@ def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)  # a closed terminal: the driver stops the sweep and ends this
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})  # blocked by the driver around the fork
     os.environ.update(WORKER_ENV)
     threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
@@ -114,9 +115,19 @@ class ProcessPool:
             import shapeservo.servo  # noqa: F401  (the loop)
         context = multiprocessing.get_context(method)
         pool = ProcessPoolExecutor(self.workers, mp_context=context, initializer=_init_worker)
-        with forking():
-            for _ in range(self.workers):
-                pool.submit(_ready)
+        # SIGTERM blocked across the forks, until each worker has reset the driver's handler it inherits
+        # (``_init_worker``): a SIGTERM in between ran that handler in the worker, whose exception the
+        # fork's clean-up swallowed, and the worker lived on, waiting for work
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            with forking():
+                for _ in range(self.workers):
+                    pool.submit(_ready)
+        except BaseException:  # a worker that could not start (no file descriptor left for its pipe):
+            _terminate(pool)  # those already started would wait for work, and the exit for them, forever
+            raise
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         return pool
 
     def results(self, specs: Iterable[RunSpec]) -> Iterator[RunRecord]:
@@ -178,15 +189,18 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     writes to that pipe, so once the workers are gone its own write end is closed: the manager
     thread reads end-of-file, marks the pool broken and ends."""
     results = getattr(pool, "_result_queue", None)  # shutdown() drops it
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown() drops them
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
     else:
-        procs = list((getattr(pool, "_processes", None) or {}).values())  # before shutdown() drops them
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.terminate()
-        for proc in procs:
+    for proc in procs:
+        proc.join(timeout=5)
+        if proc.is_alive():  # SIGTERM did not end it: the interpreter's exit would wait for it forever
+            proc.kill()
             proc.join(timeout=5)
     writer = getattr(results, "_writer", None)
     if writer is not None:
