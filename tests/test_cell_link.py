@@ -313,3 +313,132 @@ def test_a_failing_robot_library_is_reported_and_the_server_keeps_serving(keys: 
         with pytest.raises(SafetyStopError, match="OSError: controller in reflex mode"):
             robot.resume()
         assert srv.stats.refused == 1 and len(arm.executed) == 1
+
+
+class FlakyArm(RecordingArm):
+    """A backend whose read raises on the chosen calls and whose stop raises on the first ``stop_failures``."""
+
+    def __init__(self, bad_reads: set[int], stop_failures: int = 0) -> None:
+        super().__init__()
+        self.reads, self.bad_reads, self.stop_failures = 0, bad_reads, stop_failures
+
+    def read(self) -> dict[str, np.ndarray]:
+        self.reads += 1
+        if self.reads in self.bad_reads:
+            raise OSError("controller connection reset")
+        return super().read()
+
+    def stop(self, reason: str) -> None:
+        if self.stop_failures > 0:
+            self.stop_failures -= 1
+            raise RuntimeError("libfranka: cannot stop now")
+        super().stop(reason)
+
+
+def test_a_backend_read_that_fails_once_stops_the_arm_and_the_server_keeps_answering(keys: Path) -> None:
+    # the reply thread died of it: every later request went unanswered, without a word
+    arm = FlakyArm(bad_reads={3})
+    with (
+        RobotServer(arm, keys=ServerKeys.from_folder(keys), heartbeat_timeout_s=2.0) as srv,
+        _client(srv, keys) as robot,
+    ):
+        robot.read()  # read 2 (the hello's reply was read 1)
+        with pytest.raises(RobotLinkError, match="no reply to heartbeat"):
+            robot.read()  # read 3 fails on the server: no reply, and the arm is stopped
+        assert arm.stopped and "cannot report the robot's state: OSError" in arm.faults()[-1]
+        np.testing.assert_allclose(robot.read()["arm"], 0.0)  # still answering
+
+
+def test_the_watchdog_retries_a_stop_that_failed(keys: Path) -> None:
+    # one failed stop ended the watchdog thread: a client that then fell silent was never stopped
+    arm = FlakyArm(bad_reads=set(), stop_failures=1)
+    with RobotServer(arm, keys=ServerKeys.from_folder(keys), heartbeat_timeout_s=0.2) as srv:
+        robot = _client(srv, keys)
+        deadline = time.monotonic() + 3.0
+        while not arm.stopped and time.monotonic() < deadline:
+            time.sleep(0.02)
+        robot.close()
+        assert arm.stopped and arm.stop_failures == 0 and srv.stats.watchdog_stops == 1
+
+
+def test_a_server_closes_when_the_backend_cannot_stop(keys: Path) -> None:
+    srv = RobotServer(FlakyArm(bad_reads=set(), stop_failures=1), keys=ServerKeys.from_folder(keys)).start()
+    srv.close()  # raised the backend's RuntimeError, leaving the threads and the socket open
+    assert not any(t.is_alive() for t in srv._threads)
+
+
+def test_the_client_refuses_targets_it_can_check_and_sends_nothing(server: RobotServer, keys: Path) -> None:
+    with _client(server, keys) as robot:
+        before = server.stats.requests
+        for q, match in [
+            ({"ghost": np.zeros(3)}, r"'ghost' is not an arm of the robot server \(arm\)"),
+            ({"arm": np.zeros(2)}, r"targets\['arm'\] must have shape \(3\), got \(2,\)"),
+            ({"arm": [0.0, np.nan, 0.0]}, r"targets\['arm'\] contains a non-finite value"),
+            ({"arm": "abc"}, r"targets\['arm'\] must be a real numeric array"),
+            ([0.0, 0.0, 0.0], r"targets must map arm names to joint arrays, got list"),
+            ({}, r"targets must map arm names to joint arrays"),
+        ]:
+            with pytest.raises(InputError, match=match):
+                robot.command(q)  # type: ignore[arg-type]
+        assert server.stats.requests == before, "nothing was sent"
+
+
+def test_a_stop_the_server_refused_is_logged(keys: Path, caplog: pytest.LogCaptureFixture) -> None:
+    arm = FlakyArm(bad_reads=set(), stop_failures=1)
+    with (
+        RobotServer(arm, keys=ServerKeys.from_folder(keys), heartbeat_timeout_s=2.0) as srv,
+        _client(srv, keys) as robot,
+    ):
+        robot.stop("test")  # the server answered accepted = false; the client took it for a stop
+    assert "stop refused by the robot server: RuntimeError: libfranka: cannot stop now" in caplog.text
+
+
+def test_a_replayed_hello_cannot_reopen_old_sequence_numbers(server: RobotServer, keys: Path) -> None:
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
+    sock = _raw_dealer(ctx, server.address, ClientKeys.from_folder(keys))
+    for m in [
+        Hello(seq=100),
+        Target(seq=200, q={"arm": [0.2, 0, 0]}),
+        Hello(seq=1),
+        Target(seq=150, q={"arm": [0.1, 0, 0]}),
+    ]:
+        sock.send(encode(m))
+    acks = [State.model_validate_json(sock.recv()).ack for _ in range(3) if sock.poll(500)]
+    sock.close()
+    ctx.term()
+    arm = server.robot
+    assert isinstance(arm, RecordingArm)
+    assert acks == [100, 200], "the replayed hello and the old target get no reply"
+    np.testing.assert_allclose(np.array(arm.executed)[:, 0], [0.2])  # seq 150 after 200 moved the arm back
+
+
+def test_a_hello_whose_joint_names_do_not_match_its_arms_is_refused() -> None:
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
+    sock = ctx.socket(zmq.ROUTER)
+    sock.setsockopt(zmq.LINGER, 0)
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+
+    def serve() -> None:
+        if sock.poll(2000):
+            peer, data = sock.recv_multipart()
+            state = State(seq=1, ack=json.loads(data)["seq"], accepted=True, q={"left": [0.0]}, joint_names={})
+            sock.send_multipart([peer, encode(state)])
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    try:  # it was accepted, and the first read() was a KeyError traceback (from `servo`)
+        with pytest.raises(RobotLinkError, match=r"names the joints of arms \[\] and reports the joints of \['left'\]"):
+            LinkRobot(f"tcp://127.0.0.1:{port}", keys=None, deadline_s=0.5)
+    finally:
+        thread.join()
+        sock.close()
+        ctx.term()
+
+
+def test_link_arguments_are_checked() -> None:
+    with pytest.raises(InputError, match=r"'\*' \(every interface\) is for binding"):
+        LinkRobot("tcp://*:5555", keys=None)  # ZeroMQ's "Invalid argument" traceback from `servo`
+    with pytest.raises(InputError, match=r"deadline_s = 1000000000.0 is out of range"):
+        LinkRobot("tcp://127.0.0.1:5555", keys=None, deadline_s=1e9)  # an OverflowError
+    with pytest.raises(InputError, match=r"keys must be a ClientKeys, got str"):
+        LinkRobot("tcp://127.0.0.1:5555", keys="keys/")  # type: ignore[arg-type]

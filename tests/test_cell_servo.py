@@ -7,6 +7,7 @@ the a4-sheet scenario with 2 start frames instead of 10 (a faster set-up).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -428,3 +429,24 @@ def test_a_cell_whose_scenario_file_is_missing_names_it_once(tmp_path: Path) -> 
         spec, base = load_cell_file(path)
         build_cell(spec, base).close()
     assert str(info.value).count("scenario = 'nonexistent.toml'") == 1, info.value  # the prefix came twice
+
+
+def test_sigterm_ends_servo_with_exit_143(tmp_path: Path) -> None:
+    # servo caught SIGTERM as Ctrl-C: "interrupted by Ctrl-C" and exit 130, where every command exits 143
+    import signal
+    import subprocess
+    import sys
+
+    path = write_cell(tmp_path)
+    a4 = tmp_path / "a4.toml"
+    a4.write_text(a4.read_text().replace("tolerance_mm = 0.5", "tolerance_mm = 1e-9", 1))  # never converges
+    cmd = [sys.executable, "-m", "shapeservo", "servo", str(path), "--out", str(tmp_path / "out"), "-q"]
+    child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(5.0)  # the cell is built and the loop runs (5 Hz)
+    assert child.poll() is None
+    child.send_signal(signal.SIGTERM)
+    _, err = child.communicate(timeout=60)
+    assert child.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "shapeservo: terminated (SIGTERM)", err
+    result = json.loads((tmp_path / "out" / "result.json").read_text())  # servo keeps a stopped run's outputs
+    assert result["stopped"] == "interrupted" and result["message"] == "terminated by SIGTERM"

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 import zmq
 
-from shapeservo._validate import FloatArray
+from shapeservo._validate import FloatArray, float_array, instance, real
 from shapeservo.cell.keys import ClientKeys
 from shapeservo.cell.messages import (
     MAX_MESSAGE_BYTES,
@@ -38,6 +38,9 @@ __all__ = ["LinkRobot"]
 
 log = logging.getLogger("shapeservo.cell.link")
 
+#: The longest reply deadline, s (a poll in whole ms must hold it; 1e9 overflowed it).
+MAX_DEADLINE_S = 3600.0
+
 
 def check_endpoint(address: object, what: str, *, bind: bool) -> str:
     """``address`` when it is ``tcp://HOST:PORT`` with a port in 1-65535 (0 too, "any", where ``bind``) and a
@@ -50,6 +53,8 @@ def check_endpoint(address: object, what: str, *, bind: bool) -> str:
     if m is None or not isinstance(address, str):
         raise InputError(f"{what} = {address!r} must be tcp://HOST:PORT")
     host, port = m.group(1).strip("[]"), int(m.group(2))
+    if host == "*" and not bind:  # ZeroMQ's connect raised "Invalid argument" (a traceback from `servo`)
+        raise InputError(f"{what} = {address!r}: '*' (every interface) is for binding; give the server's host")
     if not (0 if bind else 1) <= port <= 65535:
         raise InputError(f"{what} = {address!r}: port {port} is out of range: {0 if bind else 1}-65535")
     if host != "*" and (re.fullmatch(r"[\d.]+", host) or ":" in host):
@@ -74,8 +79,9 @@ class LinkRobot:
 
     def __init__(self, address: str, *, keys: ClientKeys | None, deadline_s: float = 0.05) -> None:
         check_endpoint(address, "address", bind=False)
-        if not deadline_s > 0:
-            raise InputError(f"deadline_s = {deadline_s} must be > 0")
+        deadline_s = real("deadline_s", deadline_s, 0.0, MAX_DEADLINE_S, lo_open=True)
+        if keys is not None:
+            instance("keys", keys, ClientKeys)
         self.address = address
         self.deadline_s = float(deadline_s)
         self.stale_replies = 0
@@ -99,6 +105,12 @@ class LinkRobot:
             raise
         self._names = {k: tuple(v) for k, v in self._state.joint_names.items()}
         self._arms = tuple(self._state.q)
+        if set(self._names) != set(self._arms) or any(len(self._names[k]) != len(self._state.q[k]) for k in self._arms):
+            self.close()
+            raise RobotLinkError(
+                f"{address}: the robot server's hello names the joints of arms {sorted(self._names)} and reports "
+                f"the joints of {sorted(self._arms)}: they do not match"
+            )
 
     def close(self) -> None:
         self._sock.close(linger=0)
@@ -122,6 +134,8 @@ class LinkRobot:
             self._sock.send(encode(msg), zmq.NOBLOCK)
         except zmq.Again:
             raise RobotLinkError(f"{self.address}: cannot send {msg.type} #{seq}: the link is not connected") from None
+        except zmq.ZMQError as exc:  # closed
+            raise RobotLinkError(f"{self.address}: cannot send {msg.type} #{seq}: {exc}") from None
         while True:
             left_ms = (end - time.monotonic()) * 1e3
             if left_ms <= 0 or not self._sock.poll(max(1, int(left_ms))):
@@ -151,6 +165,8 @@ class LinkRobot:
 
     def read(self) -> dict[str, FloatArray]:
         state = self._request(Heartbeat)
+        if not state.accepted:  # e.g. "no session": another client took the server over
+            raise RobotLinkError(f"{self.address}: heartbeat refused by the robot server: {state.error}")
         return self._joints(state)
 
     def _joints(self, state: State) -> dict[str, FloatArray]:
@@ -159,16 +175,32 @@ class LinkRobot:
         return {k: np.array(v, dtype=np.float64) for k, v in state.q.items()}
 
     def command(self, q: Mapping[str, FloatArray]) -> None:
-        values = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in q.items()}
-        state = self._request(Target, q=values)
+        """Sends joint targets (rad or m) of some or all arms; refuses unknown arms, wrong joint counts and
+        non-finite values here, before anything is sent (the server then checks its own limits)."""
+        state = self._request(Target, q=self._targets(q))
         if not state.accepted:
             raise SafetyStopError(f"{self.address}: target refused by the robot server: {state.error}")
 
+    def _targets(self, q: Mapping[str, FloatArray]) -> dict[str, list[float]]:
+        if not isinstance(q, Mapping) or not q:
+            raise InputError(f"targets must map arm names to joint arrays, got {type(q).__name__}")
+        values = {}
+        for arm, v in q.items():
+            if arm not in self._names:
+                raise InputError(f"targets: {arm!r} is not an arm of the robot server ({', '.join(self._arms)})")
+            values[arm] = float_array(f"targets[{arm!r}]", v, (len(self._names[arm]),)).tolist()
+        return values
+
     def stop(self, reason: str) -> None:
+        """Asks the server to stop every arm; never raises: a stop not confirmed, or refused by the server
+        (its backend failed to stop), is logged as a warning."""
         try:
-            self._request(Stop, reason=reason[:200])
+            state = self._request(Stop, reason=str(reason)[:200])
         except RobotLinkError as exc:
             log.warning("stop not confirmed: %s", exc)
+            return
+        if not state.accepted:
+            log.warning("stop refused by the robot server: %s", state.error)
 
     def resume(self) -> None:
         state = self._request(Hello)

@@ -13,6 +13,7 @@ shape (tracked vs desired) otherwise.
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -31,6 +32,9 @@ from shapeservo.sim.start import Start
 from shapeservo.viz.records import Recorder
 
 __all__ = ["CellRun", "servo_cell"]
+
+#: The message of a run that SIGTERM or SIGHUP ended (``stopped = "interrupted"``), by the signal's name.
+TERMINATED_BY = "terminated by {}"
 
 _STOPS = {CameraError: "camera", RobotLinkError: "link", SafetyStopError: "safety", TrackingLostError: "tracking_lost"}
 
@@ -201,8 +205,10 @@ def servo_cell(
             late += _pace(t_next)
     except (CameraError, RobotLinkError, SafetyStopError, TrackingLostError) as exc:
         stopped, message = _STOPS[type(exc)], str(exc)
-    except KeyboardInterrupt:
-        stopped, message = "interrupted", "interrupted by Ctrl-C"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP in the program (Terminated)
+        stopped = "interrupted"
+        signum = getattr(exc, "signum", None)
+        message = TERMINATED_BY.format(signal.Signals(signum).name) if signum else "interrupted by Ctrl-C"
     finally:
         stopped_at = time.monotonic()
         if bar is not None:

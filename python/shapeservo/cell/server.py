@@ -13,6 +13,7 @@ as a robot controller's own watchdog outlives a crashed link process.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -138,8 +139,9 @@ class RobotServer:
         return self
 
     def close(self) -> None:
-        """Stops the arms ("server shut down"), the threads and the socket."""
-        self.robot.stop("robot server shut down")
+        """Stops the arms ("server shut down"), the threads and the socket (also when the backend's stop
+        raises: that is logged, and the threads and socket still close)."""
+        self._call(lambda: self.robot.stop("robot server shut down"))
         self._serving.clear()
         self._watching.clear()
         for t in self._threads:
@@ -167,12 +169,20 @@ class RobotServer:
     # ------------------------------------------------------------------ threads
 
     def _watch(self) -> None:
+        failing = False  # the backend's stop raised last time: logged once, tried again every poll
         while self._watching.is_set():
             silent = time.monotonic() - self._last_heard
             if self._session is not None and not self.robot.stopped and silent > self.heartbeat_timeout_s:
-                self.robot.stop(f"heartbeat: nothing heard from the client for {silent * 1e3:.0f} ms")
-                self.stats.watchdog_stops += 1
-                log.warning("watchdog stopped the arms after %.0f ms of silence", silent * 1e3)
+                try:  # a stop that raises once must not end the watchdog (it did: no later stop ever came)
+                    self.robot.stop(f"heartbeat: nothing heard from the client for {silent * 1e3:.0f} ms")
+                except Exception as exc:  # a backend is user code around a vendor SDK
+                    if not failing:
+                        log.error("watchdog: the robot backend's stop failed: %s: %s", type(exc).__name__, exc)
+                    failing = True
+                else:
+                    failing = False
+                    self.stats.watchdog_stops += 1
+                    log.warning("watchdog stopped the arms after %.0f ms of silence", silent * 1e3)
             time.sleep(_POLL_MS / 1e3)
 
     def _serve(self) -> None:
@@ -183,12 +193,19 @@ class RobotServer:
                 frames = self._sock.recv_multipart()
             except zmq.ZMQError:
                 return
-            reply = self._handle(frames)
+            try:  # the robot's state read, checked and encoded: the backend's failure must not end this thread
+                reply = self._handle(frames)
+                data = b"\x80garbage" if self.corrupt or reply is None else encode(reply)
+            except Exception as exc:  # (it did: every later request went unanswered, without a word)
+                why = f"{type(exc).__name__}: {exc}"
+                log.error("cannot answer a request: %s; stopping the arms", why)
+                self._call(functools.partial(self.robot.stop, f"robot server: cannot report the robot's state: {why}"))
+                continue
             if reply is not None:
                 if self.reply_delay_s > 0:
                     time.sleep(self.reply_delay_s)
                 try:
-                    self._sock.send_multipart([frames[0], b"\x80garbage" if self.corrupt else encode(reply)])
+                    self._sock.send_multipart([frames[0], data])
                 except zmq.ZMQError:
                     return
 
@@ -207,6 +224,9 @@ class RobotServer:
             log.warning("%s", exc)
             return None
         if isinstance(msg, Hello):
+            if peer == self._session and msg.seq <= self._last_seq:  # a replayed hello must not re-open old seqs
+                self.stats.stale += 1
+                return None
             self._session, self._last_seq = peer, msg.seq
             self._last_heard = time.monotonic()
             error = self._call(self.robot.resume)
