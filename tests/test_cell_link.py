@@ -143,12 +143,11 @@ def test_late_replies_are_refused_then_ignored_by_sequence_number(server: RobotS
         np.testing.assert_allclose(robot.read()["arm"], 0.2)
 
 
-def test_the_server_ignores_duplicated_and_out_of_order_requests(server: RobotServer, keys: Path) -> None:
+def _acks_and_moves(server: RobotServer, keys: Path, sent: list[Hello | Target]) -> tuple[list[int], list[float]]:
+    """Sends ``sent`` on one authenticated socket; the acks of the replies (up to 3) and the first joint of
+    every command the arm executed."""
     ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
     sock = _raw_dealer(ctx, server.address, ClientKeys.from_folder(keys))
-    sent = [Hello(seq=1), Target(seq=5, q={"arm": [0.1, 0, 0]})]
-    sent += [Target(seq=5, q={"arm": [0.9, 0, 0]}), Target(seq=3, q={"arm": [0.8, 0, 0]})]
-    sent += [Target(seq=6, q={"arm": [0.2, 0, 0]})]
     for m in sent:
         sock.send(encode(m))
     acks = [State.model_validate_json(sock.recv()).ack for _ in range(3) if sock.poll(500)]
@@ -156,8 +155,16 @@ def test_the_server_ignores_duplicated_and_out_of_order_requests(server: RobotSe
     ctx.term()
     arm = server.robot
     assert isinstance(arm, RecordingArm)
+    return acks, [float(q[0]) for q in arm.executed]
+
+
+def test_the_server_ignores_duplicated_and_out_of_order_requests(server: RobotServer, keys: Path) -> None:
+    sent: list[Hello | Target] = [Hello(seq=1), Target(seq=5, q={"arm": [0.1, 0, 0]})]
+    sent += [Target(seq=5, q={"arm": [0.9, 0, 0]}), Target(seq=3, q={"arm": [0.8, 0, 0]})]
+    sent += [Target(seq=6, q={"arm": [0.2, 0, 0]})]
+    acks, moves = _acks_and_moves(server, keys, sent)
     assert acks == [1, 5, 6] and server.stats.stale == 2
-    np.testing.assert_allclose(np.array(arm.executed)[:, 0], [0.1, 0.2])
+    np.testing.assert_allclose(moves, [0.1, 0.2])
 
 
 def _fake_server(replies: list[bytes]) -> tuple[str, threading.Thread, zmq.Context[zmq.Socket[bytes]]]:
@@ -394,22 +401,11 @@ def test_a_stop_the_server_refused_is_logged(keys: Path, caplog: pytest.LogCaptu
 
 
 def test_a_replayed_hello_cannot_reopen_old_sequence_numbers(server: RobotServer, keys: Path) -> None:
-    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
-    sock = _raw_dealer(ctx, server.address, ClientKeys.from_folder(keys))
-    for m in [
-        Hello(seq=100),
-        Target(seq=200, q={"arm": [0.2, 0, 0]}),
-        Hello(seq=1),
-        Target(seq=150, q={"arm": [0.1, 0, 0]}),
-    ]:
-        sock.send(encode(m))
-    acks = [State.model_validate_json(sock.recv()).ack for _ in range(3) if sock.poll(500)]
-    sock.close()
-    ctx.term()
-    arm = server.robot
-    assert isinstance(arm, RecordingArm)
+    sent: list[Hello | Target] = [Hello(seq=100), Target(seq=200, q={"arm": [0.2, 0, 0]})]
+    sent += [Hello(seq=1), Target(seq=150, q={"arm": [0.1, 0, 0]})]
+    acks, moves = _acks_and_moves(server, keys, sent)
     assert acks == [100, 200], "the replayed hello and the old target get no reply"
-    np.testing.assert_allclose(np.array(arm.executed)[:, 0], [0.2])  # seq 150 after 200 moved the arm back
+    np.testing.assert_allclose(moves, [0.2])  # seq 150 after 200 moved the arm back
 
 
 def test_a_hello_whose_joint_names_do_not_match_its_arms_is_refused() -> None:
