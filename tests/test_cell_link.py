@@ -143,14 +143,16 @@ def test_late_replies_are_refused_then_ignored_by_sequence_number(server: RobotS
         np.testing.assert_allclose(robot.read()["arm"], 0.2)
 
 
-def _acks_and_moves(server: RobotServer, keys: Path, sent: list[Hello | Target]) -> tuple[list[int], list[float]]:
-    """Sends ``sent`` on one authenticated socket; the acks of the replies (up to 3) and the first joint of
-    every command the arm executed."""
+def _acks_and_moves(
+    server: RobotServer, keys: Path, sent: list[Hello | Target], replies: int = 3
+) -> tuple[list[int], list[float]]:
+    """Sends ``sent`` on one authenticated socket; the acks of the replies (up to ``replies``) and the first
+    joint of every command the arm executed."""
     ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
     sock = _raw_dealer(ctx, server.address, ClientKeys.from_folder(keys))
     for m in sent:
         sock.send(encode(m))
-    acks = [State.model_validate_json(sock.recv()).ack for _ in range(3) if sock.poll(500)]
+    acks = [State.model_validate_json(sock.recv()).ack for _ in range(replies) if sock.poll(500)]
     sock.close()
     ctx.term()
     arm = server.robot
@@ -438,3 +440,12 @@ def test_link_arguments_are_checked() -> None:
         LinkRobot("tcp://127.0.0.1:5555", keys=None, deadline_s=1e9)  # an OverflowError
     with pytest.raises(InputError, match=r"keys must be a ClientKeys, got str"):
         LinkRobot("tcp://127.0.0.1:5555", keys="keys/")  # type: ignore[arg-type]
+
+
+def test_the_server_refuses_targets_that_do_not_fit_its_arms(server: RobotServer, keys: Path) -> None:
+    # a backend that checks nothing (this one) executed 2- and 32-joint targets, and an unknown arm was dropped
+    sent: list[Hello | Target] = [Hello(seq=1), Target(seq=2, q={"arm": [0.1, 0.0]})]
+    sent += [Target(seq=3, q={"arm": [0.2, 0.0, 0.0], "evil": [1.0]}), Target(seq=4, q={"arm": [0.3, 0.0, 0.0]})]
+    acks, moves = _acks_and_moves(server, keys, sent, replies=4)
+    assert acks == [1, 2, 3, 4] and server.stats.refused == 2
+    np.testing.assert_allclose(moves, [0.3])

@@ -256,13 +256,24 @@ class RobotServer:
             return self._state(seq, error=self._call(lambda: self.robot.stop(f"client: {reason}")))
         if isinstance(msg, Target):
             q = {k: np.asarray(v, dtype=np.float64) for k, v in msg.q.items()}
-            error = self._call(lambda: self.robot.command(q))
+            error = self._misfit(q) or self._call(lambda: self.robot.command(q))
             if error:
                 self.stats.refused += 1
                 return self._state(seq, error=error)
             self.stats.accepted.append(msg)
             self.stats.accepted_total += 1
         return self._state(seq)
+
+    def _misfit(self, q: dict[str, np.ndarray]) -> str:
+        """Why targets do not fit the backend's arms (an unknown arm, a wrong joint count), or "": checked
+        here, whatever the backend checks (a backend that checks nothing executed them)."""
+        names = self.robot.joint_names()
+        for arm, v in q.items():
+            if arm not in names:
+                return f"{arm!r} is not an arm of this server ({', '.join(names)})"
+            if v.shape != (len(names[arm]),):
+                return f"arm {arm!r} has {len(names[arm])} joints, the target gives {v.size}"
+        return ""
 
     def _state(self, ack: int, *, error: str = "") -> State:
         q = {k: v.tolist() for k, v in self.robot.read().items()}
