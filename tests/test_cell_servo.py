@@ -450,3 +450,10 @@ def test_sigterm_ends_servo_with_exit_143(tmp_path: Path) -> None:
     assert err.strip().splitlines()[-1] == "shapeservo: terminated (SIGTERM)", err
     result = json.loads((tmp_path / "out" / "result.json").read_text())  # servo keeps a stopped run's outputs
     assert result["stopped"] == "interrupted" and result["message"] == "terminated by SIGTERM"
+
+
+def test_cell_server_checks_log_every_before_it_serves(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["cell-server", "a4-sheet", "--keys", str(make_keys(tmp_path / "keys")), "--bind", "tcp://127.0.0.1:0"]
+    assert main([*argv, "--log-every", "-1", "--seconds", "1"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == "shapeservo: error: --log-every = -1 is out of range: >= 0\n"  # after "serving arms"

@@ -36,13 +36,13 @@ def run(args: argparse.Namespace) -> int:
 
     heartbeat = real("--heartbeat", args.heartbeat, 0.0, lo_open=True)
     seconds = None if args.seconds is None else real("--seconds", args.seconds, 0.0, lo_open=True)
+    every, logged = integer("--log-every", args.log_every, 0), 0  # before serving: it was checked after "serving"
     robot = simulated_robot(build_setup(load_scenario(args.scenario)))
     with RobotServer(
         robot, keys=ServerKeys.from_folder(args.keys, key="--keys"), bind=args.bind, heartbeat_timeout_s=heartbeat
     ) as srv:
         print(f"serving arms {', '.join(robot.arm_names)} on {srv.address}", flush=True)
         end = None if seconds is None else time.monotonic() + seconds
-        every, logged = integer("--log-every", args.log_every, 0), 0
         while end is None or time.monotonic() < end:
             time.sleep(0.01)
             n = len(srv.stats.accepted)
