@@ -449,3 +449,21 @@ def test_the_server_refuses_targets_that_do_not_fit_its_arms(server: RobotServer
     acks, moves = _acks_and_moves(server, keys, sent, replies=4)
     assert acks == [1, 2, 3, 4] and server.stats.refused == 2
     np.testing.assert_allclose(moves, [0.3])
+
+
+def test_a_flood_of_malformed_requests_logs_one_in_a_thousand(
+    server: RobotServer, keys: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # an authenticated peer's 3,509 bad requests printed 3,509 lines on cell-server's stderr
+    ctx: zmq.Context[zmq.Socket[bytes]] = zmq.Context()
+    sock = _raw_dealer(ctx, server.address, ClientKeys.from_folder(keys))
+    for _ in range(2500):
+        sock.send(b"not json")
+    deadline = time.monotonic() + 10.0
+    while server.stats.malformed < 2500 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sock.close()
+    ctx.term()
+    lines = [r for r in caplog.records if r.name == "shapeservo.cell.server"]
+    assert server.stats.malformed == 2500 and len(lines) == 12  # the first 10, then the 1000th and the 2000th
+    assert "(2000 malformed requests so far; logging one in 1000)" in lines[-1].getMessage()

@@ -43,6 +43,8 @@ __all__ = ["RobotServer", "ServerStats"]
 
 log = logging.getLogger("shapeservo.cell.server")
 _POLL_MS = 5
+#: Malformed requests logged one by one before the log keeps one in a thousand.
+_MALFORMED_LOGGED = 10
 
 
 @dataclass
@@ -221,7 +223,10 @@ class RobotServer:
             msg = decode_request(data)
         except RobotLinkError as exc:
             self.stats.malformed += 1
-            log.warning("%s", exc)
+            n = self.stats.malformed  # the first few, then one in a thousand: a peer can send millions
+            if n <= _MALFORMED_LOGGED or n % 1000 == 0:
+                more = f" ({n} malformed requests so far; logging one in 1000)" if n >= _MALFORMED_LOGGED else ""
+                log.warning("%s%s", exc, more)
             return None
         if isinstance(msg, Hello):
             if peer == self._session and msg.seq <= self._last_seq:  # a replayed hello must not re-open old seqs
