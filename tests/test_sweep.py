@@ -526,3 +526,14 @@ def test_ray_is_started_with_its_info_messages_off() -> None:
         ("auto", None, logging.WARNING),
         (None, 2, logging.WARNING),
     ]
+
+
+def test_a_run_folder_written_meanwhile_is_named_as_such(tmp_path) -> None:
+    # two sweeps into one folder at once: the second writer said "pass --overwrite", which sweep has not
+    from shapeservo.sweep.run import RunRecord, write_record
+
+    record = RunRecord("runs/default/seed-0", 0, "default", {}, "f" * 64, {"converged": True})
+    write_record(tmp_path, record)
+    with pytest.raises(RunError, match=r"seed-0 was written meanwhile by another process \(two sweeps into one"):
+        write_record(tmp_path, record)
+    assert json.loads((tmp_path / "runs/default/seed-0/result.json").read_text())["converged"] is True

@@ -26,7 +26,7 @@ import numpy as np
 
 from shapeservo._io import atomic_dir, write_json
 from shapeservo._validate import FloatArray
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, RunError
 from shapeservo.sweep.spec import Combination, run_folder
 
 if TYPE_CHECKING:
@@ -202,6 +202,11 @@ def crashed(spec: RunSpec, message: str) -> RunRecord:
 def write_record(sweep_dir: Path, record: RunRecord) -> Path:
     """Writes ``result.json`` (the result fields and a ``sweep`` block) and ``trajectory.npz`` in one atomic folder."""
     final = sweep_dir / record.folder
+    if final.exists():  # atomic_dir would say "pass --overwrite", which a sweep has not: it never replaces a run
+        raise RunError(
+            f"run folder {final} was written meanwhile by another process (two sweeps into one folder at once?); "
+            "its run is kept: run the command again once the other has finished"
+        )
     with atomic_dir(final) as tmp:
         data = dict(record.result or {})
         data["sweep"] = record.meta()
