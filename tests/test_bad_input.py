@@ -713,6 +713,18 @@ CASES: list[tuple[str, Callable[[], object], str]] = [
         r"frames must be \(name, image\) pairs",
     ),
     (
+        "track_frames known points behind the camera",  # refused frame by frame: a warning each, then exit 1
+        lambda: track_frames(
+            [("f", PHOTO)],
+            SHEET,
+            CAM,
+            ArucoMatcher(dictionary="DICT_4X4_100"),
+            known_ids=[0],
+            known_points=[[0, 0, -1.0]],
+        ),
+        r"known_points: particle 0 \(z = -1 m\) is at or behind the camera",
+    ),
+    (
         "eval_tracking_matches bytes",
         lambda: evaluation.eval_tracking_matches(counts=b"\x03"),  # type: ignore[arg-type]
         r"counts must be a list of numbers of matches, got bytes",

@@ -669,6 +669,14 @@ def _known(ids: ArrayLike | None, pts: ArrayLike | None, n: int) -> tuple[IntArr
     kid = id_array("known_ids", ids, n)
     arr = np.asarray(pts)
     kpt = float_array("known_points", arr, (None, len(kid), 3) if arr.ndim == 3 else (len(kid), 3))
+    behind = np.argwhere(kpt[..., 2] <= 0.0)  # refused here, before the run: each frame refused them one by one
+    if behind.size:
+        where = behind[0]
+        frame = f"frame {int(where[0])}, " if kpt.ndim == 3 else ""
+        raise InputError(
+            f"known_points: particle {int(kid[where[-1]])} ({frame}z = {kpt[tuple(where)][2]:.4g} m) is at or behind "
+            "the camera; known points are in the camera frame, in front of it (z > 0)"
+        )
     return kid, kpt
 
 
