@@ -75,9 +75,9 @@ def plot_match_counts(report: MatchCountReport, path: str | Path, *, overwrite: 
 
 
 def _save(fig: Figure, path: str | Path, *, overwrite: bool) -> Path:
-    plt = _plt()
-    path = figure_path(path)
-    with atomic_file(path, overwrite=overwrite) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
+    try:
+        with atomic_file(figure_path(path), overwrite=overwrite) as tmp:
+            fig.savefig(tmp)
+    finally:
+        _plt().close(fig)  # a refused path left the figure open in pyplot
     return Path(path)

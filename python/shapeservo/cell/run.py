@@ -33,9 +33,6 @@ from shapeservo.viz.records import Recorder
 
 __all__ = ["CellRun", "servo_cell"]
 
-#: The message of a run that SIGTERM or SIGHUP ended (``stopped = "interrupted"``), by the signal's name.
-TERMINATED_BY = "terminated by {}"
-
 _STOPS = {CameraError: "camera", RobotLinkError: "link", SafetyStopError: "safety", TrackingLostError: "tracking_lost"}
 
 
@@ -50,6 +47,7 @@ class CellRun:
     errors_from: str = "truth"
     stopped_at: float | None = None  # time.monotonic() when the loop stopped commanding (None: it converged)
     lost_frames: int = 0  # frames on which tracking was lost and nothing was commanded
+    signal: int | None = None  # the signal that ended an interrupted run (SIGTERM, SIGHUP); None: Ctrl-C or none
 
     def cell_dict(self, cell: Cell) -> dict[str, Any]:
         rt = self.link_round_trip_ms
@@ -154,6 +152,7 @@ def servo_cell(
     true_traj = [cell.sim.shape() if cell.sim else np.asarray(step.tracker.shape)]
     q_traj = [np.concatenate(qs)]
     stopped, message, converged, late, lost, lost_total = None, "", False, 0, 0, 0
+    signum: int | None = None  # the signal of a run that SIGTERM or SIGHUP ended
     bar = progress_bar(progress, n_iter, cell.spec.name)
     if recorder is not None:
         from shapeservo.viz.scene import record_frame, scene_from_setup
@@ -208,7 +207,7 @@ def servo_cell(
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM / SIGHUP in the program (Terminated)
         stopped = "interrupted"
         signum = getattr(exc, "signum", None)
-        message = TERMINATED_BY.format(signal.Signals(signum).name) if signum else "interrupted by Ctrl-C"
+        message = f"terminated by {signal.Signals(signum).name}" if signum else "interrupted by Ctrl-C"
     finally:
         stopped_at = time.monotonic()
         if bar is not None:
@@ -217,6 +216,7 @@ def servo_cell(
     run = _finish(cell, records, true_traj, q_traj, start, initial_err, converged, stopped, message, late, step)
     run.stopped_at = None if converged else stopped_at
     run.lost_frames = lost_total
+    run.signal = signum
     return run
 
 

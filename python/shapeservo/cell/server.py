@@ -197,13 +197,13 @@ class RobotServer:
                 return
             try:  # the robot's state read, checked and encoded: the backend's failure must not end this thread
                 reply = self._handle(frames)
-                data = b"\x80garbage" if self.corrupt or reply is None else encode(reply)
+                data = None if reply is None else b"\x80garbage" if self.corrupt else encode(reply)
             except Exception as exc:  # (it did: every later request went unanswered, without a word)
                 why = f"{type(exc).__name__}: {exc}"
                 log.error("cannot answer a request: %s; stopping the arms", why)
                 self._call(functools.partial(self.robot.stop, f"robot server: cannot report the robot's state: {why}"))
                 continue
-            if reply is not None:
+            if data is not None:
                 if self.reply_delay_s > 0:
                     time.sleep(self.reply_delay_s)
                 try:

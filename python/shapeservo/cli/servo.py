@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
@@ -34,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from shapeservo._validate import integer
     from shapeservo.cell.build import build_cell
     from shapeservo.cell.cell_config import load_cell_file
-    from shapeservo.cell.run import TERMINATED_BY, servo_cell
+    from shapeservo.cell.run import servo_cell
     from shapeservo.errors import Terminated
     from shapeservo.sim.outputs import RUN_FILES, write_outputs
 
@@ -68,8 +67,5 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         print(f"wrote {args.record}")
     if r.stopped == "interrupted":  # the command line's own exit: 130, or 143 / 129 for SIGTERM / SIGHUP
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            if r.message == TERMINATED_BY.format(sig.name):
-                raise Terminated(sig)
-        raise KeyboardInterrupt
+        raise KeyboardInterrupt if run_.signal is None else Terminated(run_.signal)
     return 0 if r.converged or (args.dry_run and r.stopped is None) else 1

@@ -107,7 +107,9 @@ def _grid(scenario: str | Path, seeds: str | Sequence[int], sets: Sequence[str |
     twice = first_repeat(seed_list)
     if twice is not None:
         raise InputError(f"seeds: {twice} is given twice")
-    if isinstance(sets, str | bytes) or not isinstance(sets, Iterable):
+    if isinstance(sets, str):  # a str is a sequence of one-letter sets
+        raise InputError(f"sets must be a list of KEY=VALUE strings, got the string {sets!r}: give [{sets!r}]")
+    if isinstance(sets, bytes) or not isinstance(sets, Iterable):
         raise InputError(f"sets must be a list of KEY=VALUE strings, got {type(sets).__name__} {sets!r}")
     sets = list(sets)
     wrong = next((s for s in sets if not isinstance(s, str | SetSpec)), None)
@@ -290,8 +292,6 @@ def sweep(
         )
     if workers is not None and not 1 <= whole("workers", workers) <= MAX_WORKERS:
         raise InputError(f"workers = {workers} is out of range: >= 1 and <= {MAX_WORKERS}")
-    if isinstance(sets, str):  # a str is a sequence of one-letter sets
-        raise InputError(f"sets must be a list of KEY=VALUE strings, got the string {sets!r}: give [{sets!r}]")
     if workers is not None and isinstance(ray, str):
         raise InputError(
             f"workers = {workers} with the Ray cluster at {ray}: a cluster has its own CPUs (workers sets the "
