@@ -26,9 +26,10 @@ from shapeservo.cell.build import Cell, build_cell, simulated_robot
 from shapeservo.cell.cell_config import BUILTIN_CELLS, load_cell_file
 from shapeservo.cell.keys import ServerKeys, make_keys
 from shapeservo.cell.run import CellRun, servo_cell
+from shapeservo.cell.safety import READ_TOLERANCE, ArmLimits, GuardedRobot
 from shapeservo.cell.server import RobotServer
 from shapeservo.cli import main
-from shapeservo.errors import InputError
+from shapeservo.errors import InputError, SafetyStopError
 from shapeservo.perception import MatchResult
 from shapeservo.scenario import load_scenario
 from shapeservo.sim.rendered import RenderedView
@@ -203,6 +204,63 @@ def test_malformed_replies_stop_the_loop_and_the_arm(tmp_path: Path, cells: list
     run, cell = run_cell(write_cell(tmp_path), cells, during=after_targets(3, corrupt))
     assert run.result.stopped == "link" and "malformed reply refused" in run.result.message
     assert cell.sim is not None and cell.sim.stopped  # the stop request itself arrived; only its reply was bad
+
+
+@pytest.mark.parametrize(("value", "shown"), [(1e308, "1e+308"), (2.1, "2.1")])
+def test_a_joint_reading_outside_the_limits_stops_the_loop_before_any_command_from_it(
+    tmp_path: Path, cells: list[Cell], value: float, shown: str
+) -> None:
+    # The loop checked readings only at the start: a server reporting 1e308 gave a misleading "cannot reach" stop,
+    # and one beyond a limit went on. (A NaN never crosses the link: the server's messages refuse it.)
+    sent_before: list[int] = []
+
+    def faulty(cell: Cell) -> None:
+        assert cell.sim is not None
+        read = cell.sim.read
+
+        def reading() -> dict[str, np.ndarray]:
+            q = read()
+            q["left"][3] = value
+            return q
+
+        sent_before.append(len(cell.servers[0].stats.accepted))
+        cell.sim.read = reading  # type: ignore[method-assign]
+
+    run, cell = run_cell(write_cell(tmp_path), cells, during=after_targets(3, faulty))
+    assert run.result.stopped == "safety", run.result.message
+    assert f"arm 'left' joint 3: the robot reported {shown}, outside its position limits [-2.0944, 2.0944]" in (
+        run.result.message
+    )
+    assert len(cell.servers[0].stats.accepted) <= sent_before[0] + 1  # at most the command already under way
+    assert len(cell.servers[0].stats.accepted) == sum(c["sent"] for c in run.commands)
+    assert cell.sim is not None and cell.sim.stopped
+
+
+def test_a_reading_within_the_tolerance_is_kept_as_read_and_others_are_refused() -> None:
+    class Reading:
+        def __init__(self) -> None:
+            self.q: dict[str, list[float]] = {}
+
+        def read(self) -> dict[str, list[float]]:
+            return dict(self.q)
+
+    backend = Reading()
+    limits = {"a": ArmLimits(np.array([-1.0, 0.0]), np.array([1.0, 0.5]), np.array([1.0, 1.0]))}
+    guard = GuardedRobot(backend, limits, {}, {}, period_s=0.1)  # type: ignore[arg-type]
+    backend.q = {"a": [1.0 + 0.9 * READ_TOLERANCE, -0.5 * READ_TOLERANCE]}
+    np.testing.assert_array_equal(guard.read()["a"], backend.q["a"])  # not clamped
+    for q, message in (
+        (
+            {"a": [1.0 + 1.1 * READ_TOLERANCE, 0.0]},
+            r"arm 'a' joint 0: the robot reported 1\.0011, outside its position limits \[-1\.0000, 1\.0000\]",
+        ),
+        ({"a": [0.0, float("-inf")]}, r"arm 'a' joint 1: the robot reported -inf"),
+        ({"a": [0.0]}, r"arm 'a': the robot reported 1 joints, the arm has 2"),
+        ({"b": [0.0, 0.0]}, r"the robot's reading has no arm 'a' \(it has b\)"),
+    ):
+        backend.q = q
+        with pytest.raises(SafetyStopError, match=message):
+            guard.read()
 
 
 def test_a_camera_that_stops_delivering_stops_the_robots(tmp_path: Path, cells: list[Cell]) -> None:

@@ -68,7 +68,7 @@ class CellRun:
 
 
 def _joint_list(cell: Cell) -> list[FloatArray]:
-    q = cell.robot.robot.read()
+    q = cell.robot.read()  # checked: finite and within the limits
     return [q[a.name] for a in cell.setup.arms]
 
 
@@ -79,7 +79,7 @@ def _initial(cell: Cell) -> tuple[ServoStep, list[FloatArray], Start]:
     tracker = make_tracker(st)
     timeout = cell.spec.camera.frame_timeout_s
     pinned = st.pinned_ids
-    keep_alive = cell.robot.robot.read  # a heartbeat per frame: the servers' watchdogs stay quiet
+    keep_alive = cell.robot.read  # a heartbeat per frame: the servers' watchdogs stay quiet
     des = None
     if st.desired_goal is None:
         d = cell.desired.static(s.init_frames, timeout, between=keep_alive)

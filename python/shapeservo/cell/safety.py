@@ -9,6 +9,12 @@ Checks per arm, in this order, each naming the arm, the joint or axis, the value
 * the workspace box: the gripper's position ``world_from_camera @ fk(q_next)`` lies inside the
   arm's axis-aligned box (world frame, m).
 
+Every joint reading the loop uses is checked too (:meth:`GuardedRobot.read`): each arm present with
+its joint count, finite, and within its position limits by at most :data:`READ_TOLERANCE`. A reading
+outside them means the robot is where no target may put it (a faulty reading, joints in another
+order, a model that does not match the robot); the forward kinematics of the gripped patches and the
+velocity check would be computed from it (a NaN made the velocity check pass), so the loop stops.
+
 :class:`GuardedRobot` wraps any backend: it checks, then sends (or, in a dry run, only logs), and
 keeps a log of every command computed.
 """
@@ -24,7 +30,12 @@ from shapeservo._validate import FloatArray
 from shapeservo.cell.robot import RobotBackend, check_target
 from shapeservo.errors import InputError, SafetyStopError
 
-__all__ = ["ArmLimits", "CommandRecord", "GuardedRobot", "WorkspaceBox"]
+__all__ = ["READ_TOLERANCE", "ArmLimits", "CommandRecord", "GuardedRobot", "WorkspaceBox"]
+
+#: How far (rad, or m for a prismatic joint) a measured joint position may lie beyond its position limit
+#: before the loop stops: an arm's controller settles on a target at its limit to within its encoder's
+#: resolution and servo error (a Franka Panda: ~1e-4 rad), never a milliradian beyond it.
+READ_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -100,6 +111,32 @@ class GuardedRobot:
     period_s: float
     dry_run: bool = False
     log: list[CommandRecord] = field(default_factory=list)
+
+    def read(self) -> dict[str, FloatArray]:
+        """The backend's joint positions, checked (see the module docs).
+
+        Raises:
+            SafetyStopError: an arm missing or with another joint count, a value that is not finite, or one
+                beyond a position limit by more than :data:`READ_TOLERANCE` (naming the arm, joint, value
+                and limit).
+        """
+        q = self.robot.read()
+        for arm, lim in self.limits.items():
+            if arm not in q:
+                raise SafetyStopError(f"the robot's reading has no arm {arm!r} (it has {', '.join(q) or 'none'})")
+            v = np.asarray(q[arm], dtype=np.float64).reshape(-1)
+            if v.shape != lim.lower.shape:
+                raise SafetyStopError(f"arm {arm!r}: the robot reported {v.size} joints, the arm has {lim.lower.size}")
+            bad = np.flatnonzero(~np.isfinite(v) | (v < lim.lower - READ_TOLERANCE) | (v > lim.upper + READ_TOLERANCE))
+            if bad.size:
+                j = int(bad[0])
+                raise SafetyStopError(
+                    f"arm {arm!r} joint {j}: the robot reported {v[j]:.6g}, outside its position limits "
+                    f"[{lim.lower[j]:.4f}, {lim.upper[j]:.4f}] (a faulty reading, or an arm model that does not "
+                    "match the robot)"
+                )
+            q[arm] = v
+        return q
 
     def check(self, q_now: Mapping[str, FloatArray], q_next: Mapping[str, FloatArray]) -> None:
         """Raises SafetyStopError naming the first violated limit."""
