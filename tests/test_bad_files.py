@@ -138,6 +138,16 @@ def test_camera_load_of_deeply_nested_json(tmp_path: Path) -> None:
         Camera.load(path)
 
 
+def test_camera_json_that_gives_a_key_twice_is_refused(tmp_path: Path) -> None:
+    # json keeps the last value: a calibrated matrix followed by a stale one was taken without a word
+    path = tmp_path / "c.json"
+    CAM.save(path)
+    text = path.read_text()
+    path.write_text(text.replace('"image_width": 640,', '"image_width": 640, "image_width": 1280,', 1))
+    with pytest.raises(InputError, match=r"cannot read camera file .*c\.json: the key 'image_width' appears twice"):
+        Camera.load(path)
+
+
 @pytest.mark.parametrize("K", [[[1e300, 0, 0], [0, 1e-300, 0], [0, 0, 1]], [[1e-300, 0, 0], [0, 1e-300, 0], [0, 0, 1]]])
 def test_camera_with_absurd_focal_lengths(K: list[list[float]]) -> None:
     with pytest.raises(InputError, match=r"K is out of range|K is singular"):

@@ -84,13 +84,24 @@ def _check_header(f: IO[bytes], member_bytes: int, where: str) -> None:
         raise InputError(f"{where} declares shape {shape} of {dtype} but holds only {member_bytes} bytes (truncated)")
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's members; a key given twice is refused (``json`` keeps the last: one value lost unsaid)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key!r} appears twice in one object")
+        out[key] = value
+    return out
+
+
 def read_json(path: str | PathLike[str], what: str) -> Any:
-    """The parsed JSON at ``path`` (a ``what``), refusing huge, non-UTF-8, malformed or absurdly nested files."""
+    """The parsed JSON at ``path`` (a ``what``), refusing huge, non-UTF-8, malformed or absurdly nested files
+    and objects that give a key twice."""
     p = regular_file(path, what)
     try:
         if p.stat().st_size > MAX_JSON_BYTES:
             raise InputError(f"{what} {p} is larger than {MAX_JSON_BYTES} bytes")
-        return json.loads(p.read_bytes().decode("utf-8"))
+        return json.loads(p.read_bytes().decode("utf-8"), object_pairs_hook=_unique_keys)
     except InputError:
         raise
     except RecursionError as exc:
