@@ -206,6 +206,17 @@ pub(crate) fn check_ids(what: &'static str, ids: &[usize], n: usize) -> Result<(
     Ok(())
 }
 
+/// An empty vector with room for `len` items, or [`Error::OutOfMemory`] naming
+/// `what` where the allocation fails.
+pub(crate) fn try_reserved<T>(len: usize, what: &'static str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| Error::OutOfMemory {
+        what,
+        bytes: Some((len as u64).saturating_mul(std::mem::size_of::<T>() as u64)),
+    })?;
+    Ok(v)
+}
+
 /// `len` copies of `value`, or [`Error::OutOfMemory`] naming `what` where the
 /// allocation fails (an aborting `vec!` would take the Python process down).
 pub(crate) fn try_filled<T: Clone>(len: usize, value: T, what: &'static str) -> Result<Vec<T>> {

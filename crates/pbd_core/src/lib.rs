@@ -35,13 +35,19 @@
 //!
 //! ## Refinement (maximum likelihood)
 //! After the from-scratch inference, [`refine`] minimises
-//! E(x) = ½ Σ ρ(|W(π(x_i) - m_i)|²) + ½ κ² Σ_A (|x_i - x_j| - l_ij)² + ½ μ² Σ |(L x)_i|²
+//! E(x) = ½ Σ ρ(|W(π(x_i) - m_i)|²) + ½ κ² Σ_A (|x_i - x_j| - c_ij)² + ½ μ² Σ_A' (n_ijᵀ A₀ (K_i - K_j))²
 //! over the positions of the particles that are not known: the reprojection
 //! error in pixels (π the pinhole projection, m_i the match, W the upper 2 x 2
-//! of K) under a Cauchy loss ρ, the mesh-edge lengths as a stiff penalty, a
-//! small cotangent-Laplacian bending energy; sparse Levenberg-Marquardt with
-//! the `faer` crate's Cholesky. It stops when the predicted or actual relative
-//! decrease of E is below a tolerance; otherwise the input shape is kept.
+//! of K) under a Cauchy loss ρ, the mesh edges held at the chords c_ij of an
+//! isometric bend as a stiff penalty, and a weak prior on the variation of
+//! curvature (K_i the cotangent Laplacian over the Voronoi area: the
+//! mean-curvature normal; zero on planes and cylinders); sparse
+//! Levenberg-Marquardt with the `faer` crate's Cholesky, or, above 1,000 free
+//! particles, conjugate gradients preconditioned by a sparser factor (the
+//! prior kept along the surface normals). It stops when the predicted or
+//! actual relative decrease of E is below a tolerance; otherwise the input
+//! shape is kept. The maths, and what each choice was measured against: the
+//! module docs of [`refine`].
 //!
 //! ## Control, Algorithm 2
 //! Feasible Shape Interpolation x^pred = x^tr + λ(x^des - x^tr) followed by

@@ -151,23 +151,27 @@ fn refinement_steps_do_not_allocate() {
     // A refinement allocates a fixed number of times per call (its problem data
     // and outcome), the same for 2 steps as for a run to convergence: the
     // Levenberg-Marquardt loop itself does not allocate.
+    // Both solvers: a Cholesky factorisation per step (80 particles) and conjugate gradients
+    // (1,225 particles, above the refinement's SPLIT_ABOVE).
     use pbd_core::refine::{PixelScale, RefineParams, Refiner};
-    let template = Template::grid(8, 10, 0.297, 0.210, 1.0).unwrap();
-    let truth = bend(template.rest(), 5.0);
-    let ids: Vec<usize> = (0..template.len()).collect();
-    let obs = Observations::new(ids, &truth, template.len()).unwrap();
-    let start = bend(template.rest(), 4.0);
-    let scale = PixelScale::new(600.0, 600.0, 0.0).unwrap();
-    let mut counts = Vec::new();
-    for max_iters in [2, 200] {
-        let mut refiner =
-            Refiner::new(&template, scale, RefineParams { max_iters, ..RefineParams::default() }).unwrap();
-        let mut shape = start.clone();
-        refiner.refine(&mut shape, &obs, &KnownPoints::default()).unwrap(); // builds the sparse structure
-        shape.copy_from_slice(&start);
-        let (out, count) = allocations(|| refiner.refine(&mut shape, &obs, &KnownPoints::default()).unwrap());
-        counts.push((out.iterations, count));
+    for (rows, cols, min_steps) in [(8, 10, 10), (35, 35, 6)] {
+        let template = Template::grid(rows, cols, 0.297, 0.210, 1.0).unwrap();
+        let truth = bend(template.rest(), 5.0);
+        let ids: Vec<usize> = (0..template.len()).collect();
+        let obs = Observations::new(ids, &truth, template.len()).unwrap();
+        let start = bend(template.rest(), 4.0);
+        let scale = PixelScale::new(600.0, 600.0, 0.0).unwrap();
+        let mut counts = Vec::new();
+        for max_iters in [2, 200] {
+            let mut refiner =
+                Refiner::new(&template, scale, RefineParams { max_iters, ..RefineParams::default() }).unwrap();
+            let mut shape = start.clone();
+            refiner.refine(&mut shape, &obs, &KnownPoints::default()).unwrap(); // builds the sparse structure
+            shape.copy_from_slice(&start);
+            let (out, count) = allocations(|| refiner.refine(&mut shape, &obs, &KnownPoints::default()).unwrap());
+            counts.push((out.iterations, count));
+        }
+        assert!(counts[1].0 >= min_steps && counts[0].0 == 2, "{rows} x {cols}: {counts:?}");
+        assert_eq!(counts[0].1, counts[1].1, "{rows} x {cols}: (steps, allocations): {counts:?}");
     }
-    assert!(counts[1].0 > 5 * counts[0].0, "{counts:?}");
-    assert_eq!(counts[0].1, counts[1].1, "(steps, allocations): {counts:?}");
 }

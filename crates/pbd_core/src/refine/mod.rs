@@ -128,6 +128,30 @@
 //! the minimum of the parabola through E(x), its slope gᵀδ and E(x + δ), up to
 //! 64 δ, and the longer step is kept if it lowers E further.
 //!
+//! **Large templates.** Above `split::SPLIT_ABOVE` (1,000) free particles the
+//! step is not factorised: the prior's stencils couple particles three mesh
+//! edges apart, which makes H's Cholesky factor 8 x denser than the mesh alone
+//! (18.6 M entries at 10,000 particles, ~0.3-0.4 s a factorisation on the
+//! development machine). It is solved instead by conjugate gradients to a
+//! relative residual of 10⁻², preconditioned by M: in each particle's frame
+//! (its unit normal n_b, two tangents) the data, edge and damping blocks of
+//! H⁺ + λD whole, and of the prior the (normal, normal) entry of every block
+//! plus the (tangent, tangent) part of the diagonal ones. The dropped part is
+//! what the prior's Hessian has along the tangents off the diagonal: n_kᵀ t_b,
+//! small where the normals of a stencil's members are within a few degrees of
+//! its n_k, i.e. on a fine mesh; M is exact on a plane and positive definite
+//! wherever H⁺ + λD is. Its wide couplings are one unknown per particle, not
+//! three: 6.6 M factor entries at 10,000 particles, factorised ~4.5 x faster.
+//! A direction of non-positive curvature of the exact model (compressed edges)
+//! ends the iteration as a failed factorisation does: the step is then taken on
+//! H⁺, whose preconditioner (the same M) is reused. The step is the exact
+//! model's to 10⁻², so the loop takes the steps it takes with factorised ones
+//! (12 at 10,000 particles, the same fit to 26 nm on the unit test's 1,225)
+//! and each costs one factorisation of M plus 2-11 iterations of one product
+//! with H and one solve with M. Using M itself as the model instead (no
+//! iterations) took 29-33 steps at 10,000 particles; keeping the factor of M
+//! over two or three steps made the iterations run into their limit (100).
+//!
 //! **Stopping rule.** Converged when the predicted decrease of the Gauss-Newton
 //! model, ½ δᵀ(λDδ - g), or the actual decrease of an accepted step falls
 //! below `tolerance · E` (10⁻⁷ by default). E is the negative log-likelihood in
@@ -172,6 +196,7 @@ mod params;
 mod problem;
 mod screen;
 mod solver;
+mod split;
 mod stencil;
 use chord::Chords;
 use normal::Normal;
@@ -198,6 +223,8 @@ pub struct Refiner {
     chords: Chords,
     /// The sparse structure of the last call, reused while the known ids repeat.
     cache: Option<(Vec<usize>, Normal)>,
+    /// Whether the steps are taken by conjugate gradients (`split`); None: by the template's size.
+    split: Option<bool>,
 }
 
 impl Refiner {
@@ -237,7 +264,26 @@ impl Refiner {
         check()?;
         let screen = Screen::new(rest.len(), &edges, flat);
         let triangles = template.triangles().to_vec();
-        Ok(Self { edges, rest_lengths, n: rest.len(), scale, params, screen, stencils, triangles, chords, cache: None })
+        Ok(Self {
+            edges,
+            rest_lengths,
+            n: rest.len(),
+            scale,
+            params,
+            screen,
+            stencils,
+            triangles,
+            chords,
+            cache: None,
+            split: None,
+        })
+    }
+
+    /// The same refiner with its steps taken by conjugate gradients (`true`) or a Cholesky factorisation.
+    #[cfg(test)]
+    pub(crate) fn forcing_split(mut self, split: bool) -> Self {
+        self.split = Some(split);
+        self
     }
 
     /// The parameters.
@@ -271,7 +317,7 @@ impl Refiner {
         known_ids.sort_unstable();
         let normal = match self.cache.take() {
             Some((ids, normal)) if ids == known_ids => normal,
-            _ => Normal::new(self.n, &self.edges, &self.stencils, &known_ids)?,
+            _ => Normal::build(self.n, &self.edges, &self.stencils, &known_ids, self.split)?,
         };
         let mut solver = Solver { normal, problem: Problem::new(self, obs, shape) };
         let failure = solver.minimise(shape, self.params, stop);

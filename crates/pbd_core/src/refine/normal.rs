@@ -9,14 +9,16 @@ use faer::sparse::{FaerError, SymbolicSparseColMatRef};
 use faer::{Par, Side, Spec};
 use nalgebra::Matrix3;
 
+use super::split::{Split, SPLIT_ABOVE};
 use super::stencil::Stencil;
-use crate::error::{try_filled, Error, Result};
+use crate::error::{try_filled, try_reserved, Error, Result};
 use crate::template::Vec3;
 
 /// What [`Error::OutOfMemory`] names when a buffer of the refinement cannot be
 /// allocated: the factor and its workspace grow like n^1.5 (about 300 MB at
-/// 10,000 particles, several GB at 100,000).
-const MEMORY: &str = "refinement: the sparse Cholesky factor and its workspace";
+/// 10,000 particles with H's factor, ~200 MB with the conjugate-gradient
+/// steps' sparser one; several GB at 100,000).
+pub(super) const MEMORY: &str = "refinement: the sparse Cholesky factor and its workspace";
 
 /// Which part of H a block is added to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -33,6 +35,7 @@ pub(super) enum Part {
 pub(super) struct PriorBlock {
     column_block: usize,
     slot: usize,
+    row_block: usize,
 }
 
 /// The sparse normal matrix H (upper triangle, CSC) over the free particles,
@@ -46,7 +49,10 @@ pub(super) struct Normal {
     pub(super) edge_slot: Vec<usize>,
     /// Off-diagonal blocks above the diagonal in each column block.
     pub(super) upper_count: Vec<usize>,
-    pub(super) symbolic: SymbolicCholesky<usize>,
+    /// H's symbolic factorisation; None where the steps are taken by [`Split`].
+    pub(super) symbolic: Option<SymbolicCholesky<usize>>,
+    /// The conjugate-gradient step of a template of more than [`SPLIT_ABOVE`] free particles.
+    pub(super) split: Option<Split>,
     /// The blocks of H that the prior fills.
     pub(super) prior_blocks: Vec<PriorBlock>,
     /// Per block (`prior_ranges[b]..prior_ranges[b + 1]`), every stencil k with both of the
@@ -78,7 +84,15 @@ impl std::fmt::Debug for Normal {
 }
 
 impl Normal {
-    pub(super) fn new(n: usize, edges: &[[usize; 2]], stencils: &[Stencil], known_sorted: &[usize]) -> Result<Self> {
+    /// H's pattern over the particles not in `known_sorted`, its steps taken by [`Split`] or by a
+    /// Cholesky factorisation of H as `split` says (None: by the number of free particles, [`SPLIT_ABOVE`]).
+    pub(super) fn build(
+        n: usize,
+        edges: &[[usize; 2]],
+        stencils: &[Stencil],
+        known_sorted: &[usize],
+        split: Option<bool>,
+    ) -> Result<Self> {
         let mut block = vec![usize::MAX; n];
         let mut free = 0;
         for (i, b) in block.iter_mut().enumerate() {
@@ -115,7 +129,8 @@ impl Normal {
                 }
             })
             .collect();
-        let (mut col_ptr, mut row_idx) = (Vec::with_capacity(3 * free + 1), Vec::new());
+        let entries = above.iter().map(|list| 9 * list.len() + 6).sum();
+        let (mut col_ptr, mut row_idx) = (Vec::with_capacity(3 * free + 1), try_reserved(entries, MEMORY)?);
         col_ptr.push(0);
         for (c_block, list) in above.iter().enumerate() {
             for c in 0..3 {
@@ -125,12 +140,18 @@ impl Normal {
             }
         }
         let dim = 3 * free;
-        let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-        let symbolic = symbolic_factor(pattern)?;
-        let scratch = StackReq::any_of(&[
-            symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()),
-            symbolic.solve_in_place_scratch::<f64>(1, Par::Seq),
-        ]);
+        let split = split.unwrap_or(free > SPLIT_ABOVE);
+        let symbolic = if split {
+            None
+        } else {
+            Some(symbolic_factor(SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx))?)
+        };
+        let scratch = symbolic.as_ref().map_or(StackReq::EMPTY, |symbolic| {
+            StackReq::any_of(&[
+                symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()),
+                symbolic.solve_in_place_scratch::<f64>(1, Par::Seq),
+            ])
+        });
         let nnz = row_idx.len();
         let mut normal = Self {
             prior_blocks: Vec::new(),
@@ -142,26 +163,34 @@ impl Normal {
             col_ptr,
             row_idx,
             edge_slot,
-            factor: try_filled(symbolic.len_val(), 0.0, MEMORY)?,
+            factor: try_filled(symbolic.as_ref().map_or(0, SymbolicCholesky::len_val), 0.0, MEMORY)?,
             symbolic,
+            split: None,
             hessian: try_filled(nnz, 0.0, MEMORY)?,
             compressed: try_filled(nnz, 0.0, MEMORY)?,
             damped: try_filled(nnz, 0.0, MEMORY)?,
-            gradient: vec![0.0; dim],
-            step: vec![0.0; dim],
-            scaling: vec![0.0; dim],
-            trial: vec![Vec3::zeros(); n],
+            gradient: try_filled(dim, 0.0, MEMORY)?,
+            step: try_filled(dim, 0.0, MEMORY)?,
+            scaling: try_filled(dim, 0.0, MEMORY)?,
+            trial: try_filled(n, Vec3::zeros(), MEMORY)?,
             stack: MemBuffer::try_new(scratch).map_err(|_| Error::OutOfMemory {
                 what: MEMORY,
                 bytes: Some(scratch.unaligned_bytes_required() as u64),
             })?,
         };
-        normal.fill_prior_blocks(stencils, &above);
+        normal.fill_prior_blocks(stencils, &above)?;
+        if split {
+            let mut by_block = try_reserved(edges.len(), MEMORY)?;
+            by_block.extend(edges.iter().map(|&[i, j]| [normal.block[i], normal.block[j]]));
+            let mut pairs = try_reserved(normal.prior_blocks.len(), MEMORY)?;
+            pairs.extend(normal.prior_blocks.iter().map(|p| [p.row_block, p.column_block]));
+            normal.split = Some(Split::new(free, &by_block, &pairs)?);
+        }
         Ok(normal)
     }
 
     /// Every block of H that the prior fills, with the stencils that fill it.
-    fn fill_prior_blocks(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) {
+    fn fill_prior_blocks(&mut self, stencils: &[Stencil], above: &[Vec<usize>]) -> Result<()> {
         // Every block of H's pattern by its place: column block bb, slot s (the diagonal last).
         let mut first = Vec::with_capacity(above.len() + 1);
         first.push(0);
@@ -191,23 +220,26 @@ impl Normal {
         for id in 0..total {
             start[id + 1] += start[id];
         }
-        let mut terms = vec![(0.0, 0); start[total]];
+        let mut terms = try_filled(start[total], (0.0, 0), MEMORY)?;
         let mut next = start.clone();
         pairs(&mut |id, weight, k| {
             terms[next[id]] = (weight, k);
             next[id] += 1;
         });
+        // The terms are in block order already: each block that has any keeps its range.
         self.prior_ranges.push(0);
         for (bb, list) in above.iter().enumerate() {
             for slot in 0..=list.len() {
                 let id = first[bb] + slot;
                 if start[id + 1] > start[id] {
-                    self.prior_terms.extend_from_slice(&terms[start[id]..start[id + 1]]);
-                    self.prior_ranges.push(self.prior_terms.len());
-                    self.prior_blocks.push(PriorBlock { column_block: bb, slot });
+                    self.prior_ranges.push(start[id + 1]);
+                    let row_block = if slot == list.len() { bb } else { list[slot] };
+                    self.prior_blocks.push(PriorBlock { column_block: bb, slot, row_block });
                 }
             }
         }
+        self.prior_terms = terms;
+        Ok(())
     }
 
     /// Adds μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ (`prior_normals`) to `hessian`.
@@ -227,6 +259,9 @@ impl Normal {
                 ];
             }
             let block = Matrix3::new(v[0], v[1], v[2], v[1], v[3], v[4], v[2], v[4], v[5]);
+            if let Some(split) = &mut self.split {
+                split.add_prior(b, [p.row_block, p.column_block], &block);
+            }
             if p.slot == self.upper_count[p.column_block] {
                 self.add_diagonal(Part::Definite, p.column_block, &block);
             } else {
@@ -300,7 +335,7 @@ const BAND_FILL_RATIO: f64 = 1.3;
 
 /// The symbolic Cholesky factorisation of H: AMD's ordering or the template's
 /// own numbering where that is a narrow band ([`BAND_FILL_RATIO`]).
-fn symbolic_factor(pattern: SymbolicSparseColMatRef<'_, usize>) -> Result<SymbolicCholesky<usize>> {
+pub(super) fn symbolic_factor(pattern: SymbolicSparseColMatRef<'_, usize>) -> Result<SymbolicCholesky<usize>> {
     let factor = |ordering| {
         factorize_symbolic_cholesky(
             pattern,
@@ -337,13 +372,14 @@ mod tests {
 
     fn normal(rows: usize, cols: usize) -> Normal {
         let template = Template::grid(rows, cols, 0.297, 0.210, 1.0).unwrap();
-        Normal::new(template.len(), template.edges_a(), &Stencil::variation(&template), &[]).unwrap()
+        Normal::build(template.len(), template.edges_a(), &Stencil::variation(&template), &[], None).unwrap()
     }
 
     #[test]
     fn a_small_sheet_keeps_its_band_and_a_large_one_takes_amd() {
         let (small, large) = (normal(9, 10), normal(100, 100));
-        assert!(small.symbolic.perm().is_none(), "the 9 x 10 sheet is factorised in its own numbering");
-        assert!(large.symbolic.perm().is_some(), "the 100 x 100 sheet is reordered by AMD");
+        let (small, large) = (small.symbolic.unwrap(), large.split.unwrap().symbolic);
+        assert!(small.perm().is_none(), "the 9 x 10 sheet is factorised in its own numbering");
+        assert!(large.perm().is_some(), "the 100 x 100 sheet is reordered by AMD");
     }
 }

@@ -149,6 +149,9 @@ impl Solver<'_> {
         normal.hessian.fill(0.0);
         normal.compressed.fill(0.0);
         normal.gradient.fill(0.0);
+        if let Some(split) = &mut normal.split {
+            split.start(&problem.particle_normals, &normal.block);
+        }
         for (k, s) in problem.stencils.iter().enumerate() {
             let n = problem.directions[k];
             normal.prior_normals[k] =
@@ -172,7 +175,11 @@ impl Solver<'_> {
             let (inv_z, inv_z2) = (1.0 / p.z, 1.0 / (p.z * p.z));
             let projection = Matrix2x3::new(inv_z, 0.0, -p.x * inv_z2, 0.0, inv_z, -p.y * inv_z2);
             let j = problem.w * projection;
-            normal.add_diagonal(Part::Definite, b, &(j.transpose() * j * weight));
+            let block = j.transpose() * j * weight;
+            if let Some(split) = &mut normal.split {
+                split.add_diagonal(b, &block);
+            }
+            normal.add_diagonal(Part::Definite, b, &block);
             normal.add_gradient(b, &(j.transpose() * r * weight));
         }
         let kappa2 = problem.kappa * problem.kappa;
@@ -194,11 +201,13 @@ impl Solver<'_> {
             let across = (Matrix3::identity() - along) * (stretch * kappa2);
             let pull = unit * (kappa2 * (length - l));
             let (bi, bj) = (normal.block[i], normal.block[j]);
-            if stretch >= 0.0 {
-                normal.add_edge(Part::Definite, e, [bi, bj], &(along * kappa2 + across));
-            } else {
-                normal.add_edge(Part::Definite, e, [bi, bj], &(along * kappa2));
+            let definite = if stretch >= 0.0 { along * kappa2 + across } else { along * kappa2 };
+            normal.add_edge(Part::Definite, e, [bi, bj], &definite);
+            if stretch < 0.0 {
                 normal.add_edge(Part::Compressed, e, [bi, bj], &across);
+            }
+            if let Some(split) = &mut normal.split {
+                split.add_edge(e, [bi, bj], &definite);
             }
             if bi != usize::MAX {
                 normal.add_gradient(bi, &pull);
@@ -231,11 +240,18 @@ impl Solver<'_> {
             normal.damped[index] += lambda * normal.scaling[j];
         }
         let dim = normal.gradient.len();
+        if let Some(split) = &mut normal.split {
+            let matrix = (normal.col_ptr.as_slice(), normal.row_idx.as_slice(), normal.damped.as_slice());
+            split.solve(lambda, &normal.scaling, matrix, &normal.gradient, &mut normal.step)?;
+            return predicted_decrease(normal, lambda);
+        }
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &normal.col_ptr, None, &normal.row_idx);
         let matrix = SparseColMatRef::new(pattern, &normal.damped);
         let stack = MemStack::new(&mut normal.stack);
         let llt = normal
             .symbolic
+            .as_ref()
+            .expect("a Normal without Split has H's symbolic factorisation")
             .factorize_numeric_llt(
                 &mut normal.factor,
                 matrix,
@@ -251,11 +267,7 @@ impl Solver<'_> {
         }
         let rhs = MatMut::from_column_major_slice_mut(&mut normal.step, dim, 1);
         llt.solve_in_place_with_conj(Conj::No, rhs, Par::Seq, MemStack::new(&mut normal.stack));
-        let predicted: f64 = (0..dim)
-            .map(|j| normal.step[j] * (lambda * normal.scaling[j] * normal.step[j] - normal.gradient[j]))
-            .sum::<f64>()
-            * 0.5;
-        predicted.is_finite().then_some(predicted)
+        predicted_decrease(normal, lambda)
     }
 
     /// `trial` = `x` + `alpha` δ on the free particles.
@@ -276,6 +288,16 @@ impl Solver<'_> {
         let curvature = 2.0 * (trial_cost - cost - slope);
         (slope < 0.0 && curvature > 0.0).then(|| (-slope / curvature).min(MAX_STEP_STRETCH)).filter(|&a| a > 1.0)
     }
+}
+
+/// The decrease ½ δᵀ(λDδ - g) that the model predicts for the step δ of (H + λD) δ = -g (also for a
+/// conjugate-gradient iterate from 0, whose residual is orthogonal to it); None when it is not finite.
+fn predicted_decrease(normal: &Normal, lambda: f64) -> Option<f64> {
+    let predicted: f64 = (0..normal.gradient.len())
+        .map(|j| normal.step[j] * (lambda * normal.scaling[j] * normal.step[j] - normal.gradient[j]))
+        .sum::<f64>()
+        * 0.5;
+    predicted.is_finite().then_some(predicted)
 }
 
 #[cfg(test)]
@@ -314,7 +336,7 @@ mod tests {
         let obs = Observations::new(Vec::new(), &[], template.len()).unwrap();
         let mut problem = Problem::new(&refiner, &obs, &shape);
         problem.kappa = 0.0;
-        let normal = Normal::new(template.len(), &refiner.edges, &refiner.stencils, &[]).unwrap();
+        let normal = Normal::build(template.len(), &refiner.edges, &refiner.stencils, &[], None).unwrap();
         let mut solver = Solver { normal, problem };
         let v: Vec<f64> = (0..3 * template.len()).map(|k| ((k * 7919) % 101) as f64 / 50.0 - 1.0).collect();
         let gradient_at = |solver: &mut Solver, t: f64| {
