@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -515,3 +516,34 @@ def test_cell_server_checks_log_every_before_it_serves(tmp_path: Path, capsys: p
     assert main([*argv, "--log-every", "-1", "--seconds", "1"]) == 2
     out, err = capsys.readouterr()
     assert out == "" and err == "shapeservo: error: --log-every = -1 is out of range: >= 0\n"  # after "serving arms"
+
+
+def test_servo_set_changes_a_scenario_key_and_result_json_records_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # servo had no --set: a key of the cell's scenario took an edited copy of the scenario file
+    path, out = write_cell(tmp_path), tmp_path / "run"
+    argv = ["servo", str(path), "--out", str(out), "--dry-run", "--iterations", "2", "-q"]
+    assert main([*argv, "--set", 'control.method="fsi"']) == 0
+    result = json.loads((out / "result.json").read_text())
+    assert result["overrides"] == {"control.method": "fsi"}
+    assert result["excursions"] is None  # the predictive controller (the scenario's) plans excursions; FSI none
+
+
+@pytest.mark.parametrize(
+    ("assignment", "message"),
+    [
+        ("control.nope=1", r"--set control\.nope: unknown scenario key; valid keys: arms, camera\.K, "),
+        ("seed=3", r"--set seed: a cell's run takes the cell file's seed"),
+        ("control.lam=0.2,0.3", r"--set control\.lam: one value per key in servo"),
+        ("control.lam=7", r"--set control\.lam=7: "),
+    ],
+)
+def test_servo_refuses_a_bad_set_before_anything_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], assignment: str, message: str
+) -> None:
+    path, out = write_cell(tmp_path), tmp_path / "run"
+    assert main(["servo", str(path), "--out", str(out), "--dry-run", "--set", assignment]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(message, err[0]), err
+    assert not out.exists()

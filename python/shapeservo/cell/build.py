@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,10 +70,14 @@ def _path(base: Path, value: str) -> Path:
     return p if p.is_absolute() else base / p
 
 
-def _scenario(spec: CellFile, base: Path) -> Scenario:
-    name = spec.scenario if not spec.scenario.endswith(".toml") else str(_path(base, spec.scenario))
+def scenario_source(spec: CellFile, base: Path) -> str:
+    """The cell's scenario as ``load_scenario`` takes it: a built-in name, or the file relative to the cell file."""
+    return spec.scenario if not spec.scenario.endswith(".toml") else str(_path(base, spec.scenario))
+
+
+def _scenario(spec: CellFile, base: Path, overrides: Mapping[str, Any] | None) -> Scenario:
     try:
-        s = load_scenario(name)
+        s = load_scenario(scenario_source(spec, base), overrides=overrides)
     except InputError as exc:
         raise InputError(f"scenario = {spec.scenario!r}: {exc}") from None
     cam = spec.camera
@@ -243,9 +248,12 @@ def _open(source: str | int, base: Path, key: str) -> FrameSource:
         raise InputError(f"{key} = {source!r}: {exc}") from None
 
 
-def build_cell(spec: CellFile, base: Path, *, dry_run: bool = False) -> Cell:
-    """Builds and checks the cell (see the module docs); nothing is commanded."""
-    scenario = _scenario(spec, base)  # its errors name the key already
+def build_cell(
+    spec: CellFile, base: Path, *, dry_run: bool = False, overrides: Mapping[str, Any] | None = None
+) -> Cell:
+    """Builds and checks the cell (see the module docs); nothing is commanded. ``overrides`` set keys of its
+    scenario (dotted, as ``load_scenario`` takes them: ``servo --set``)."""
+    scenario = _scenario(spec, base, overrides)  # its errors name the key already
     try:
         setup = build_setup(scenario)
     except InputError as exc:

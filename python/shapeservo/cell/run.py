@@ -279,6 +279,7 @@ def _finish(
         message=message,
         controller=step.controller,
     )
+    result.overrides = dict(cell.setup.scenario.overrides)  # servo --set
     rt = [t * 1e3 for link in cell.links for t in link.round_trip_s]
     commands = [vars(c) for c in cell.robot.log]
     return CellRun(result, commands, late, rt, errors_from="truth" if cell.sim else "tracking")

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from shapeservo._io import atomic_file, check_output, write_json
 from shapeservo.errors import InputError
+
+if TYPE_CHECKING:
+    from shapeservo.scenario import Scenario
+    from shapeservo.sweep.spec import Combination
 
 
 def add_output(p: argparse.ArgumentParser, help: str, *, required: bool = False) -> None:
@@ -73,3 +77,44 @@ def int_list(name: str, text: str) -> list[int]:
     if not out:
         raise InputError(f"{name} must list at least one integer")
     return out
+
+
+def add_set_argument(p: argparse.ArgumentParser) -> None:
+    """Adds ``--set KEY=VALUE`` (repeatable): one scenario key set to a TOML value."""
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help='set a scenario key to a TOML value (repeatable), e.g. noise.sigma_px=0 or control.method="fsi"; '
+        "checked like the scenario file",
+    )
+
+
+def scenario_with_sets(
+    name_or_path: str, sets: Sequence[str], *, command: str, reserved: Mapping[str, str]
+) -> tuple[Scenario, Combination]:
+    """The scenario with the ``--set`` assignments applied (one value each, keys checked as ``sweep`` does)."""
+    from shapeservo.scenario import load_scenario
+    from shapeservo.sweep.spec import check_keys, combinations, parse_set, resolve_scenario
+
+    specs = [parse_set(text, reserved=reserved) for text in sets]
+    keys = [spec.key for spec in specs]
+    for spec in specs:
+        if keys.count(spec.key) > 1:
+            raise InputError(f"--set {spec.key} is given {keys.count(spec.key)} times; give it once")
+        if len(spec.values) > 1:
+            raise InputError(
+                f"--set {spec.key}: one value per key in {command} "
+                f"(several: shapeservo sweep ... --set {spec.key}=V1,V2)"
+            )
+    if not specs:
+        return load_scenario(name_or_path), combinations([])[0]
+    source = resolve_scenario(name_or_path)
+    check_keys(source, specs)
+    (combo,) = combinations(specs)
+    try:
+        return load_scenario(name_or_path, overrides=combo.overrides()), combo
+    except InputError as exc:
+        raise InputError(f"--set {combo.label}: {exc}") from exc

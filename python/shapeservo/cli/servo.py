@@ -6,11 +6,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from shapeservo.cli._common import add_set_argument, scenario_with_sets
 from shapeservo.cli._recording import add_recording_arguments, recorder_from_args
 
 NAME = "servo"
 HELP = "closed-loop shape servoing on a cell: camera source, robot links, safety limits (CELL.toml or sim-a4-sheet)"
-EXAMPLE = "shapeservo servo sim-a4-sheet --out runs/cell --dry-run"
+EXAMPLE = "shapeservo servo sim-a4-sheet --out runs/cell --dry-run --set control.lam=0.2"
+
+#: Scenario keys that ``--set`` does not take: the cell file gives them.
+_RESERVED = {"seed": "a cell's run takes the cell file's seed", "name": "a run keeps the scenario's name"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (result.json, cell.json, trajectory.npz, figures)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the cell's)")
     p.add_argument("--dry-run", action="store_true", help="compute and log every command, send none")
+    add_set_argument(p)
     p.add_argument(
         "--overwrite", action="store_true", help="replace an earlier run's --out folder (one of a run's files only)"
     )
@@ -31,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     require_cell_extra()
     from shapeservo._io import check_output
     from shapeservo._validate import integer
-    from shapeservo.cell.build import build_cell
+    from shapeservo.cell.build import build_cell, scenario_source
     from shapeservo.cell.cell_config import load_cell_file
     from shapeservo.cell.run import servo_cell
     from shapeservo.errors import Terminated
@@ -40,9 +45,13 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.out, overwrite=args.overwrite, outputs=(*RUN_FILES, "cell.json"))
     iterations = None if args.iterations is None else integer("--iterations", args.iterations, 1)
     spec, base = load_cell_file(args.cell)
+    overrides = None
+    if args.sets:  # checked before anything is started, as simulate checks them
+        source = scenario_source(spec, base)
+        overrides = scenario_with_sets(source, args.sets, command="servo", reserved=_RESERVED)[1].overrides()
     recorder = recorder_from_args(args, fps=spec.loop_rate_hz)  # --record checked before any robot moves
     try:
-        cell = build_cell(spec, base, dry_run=args.dry_run)
+        cell = build_cell(spec, base, dry_run=args.dry_run, overrides=overrides)
     except BaseException:
         recorder.close()
         raise

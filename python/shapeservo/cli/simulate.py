@@ -6,13 +6,9 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from shapeservo.cli._common import add_set_argument, scenario_with_sets
 from shapeservo.cli._recording import add_recording_arguments, recorder_from_args, recording_fps
-
-if TYPE_CHECKING:
-    from shapeservo.scenario import Scenario
-    from shapeservo.sweep.spec import Combination
 
 NAME = "simulate"
 HELP = "closed-loop shape servoing of a built-in scenario or a TOML file"
@@ -28,15 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--iterations", type=int, default=None, help="most loop iterations (default: the scenario's)")
-    p.add_argument(
-        "--set",
-        dest="sets",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help='set a scenario key to a TOML value (repeatable), e.g. noise.sigma_px=0 or control.method="fsi"; '
-        "checked like the scenario file",
-    )
+    add_set_argument(p)
     p.add_argument(
         "--out",
         help="output directory (default runs/NAME-seedN; runs/NAME-images-seedN with --perception images; "
@@ -64,33 +52,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
 
-def _scenario(name_or_path: str, sets: list[str]) -> tuple[Scenario, Combination]:
-    """The scenario with the ``--set`` assignments applied (one value each, keys checked as ``sweep`` does)."""
-    from shapeservo.errors import InputError
-    from shapeservo.scenario import load_scenario
-    from shapeservo.sweep.spec import check_keys, combinations, parse_set, resolve_scenario
-
-    specs = [parse_set(text, reserved=_RESERVED) for text in sets]
-    keys = [spec.key for spec in specs]
-    for spec in specs:
-        if keys.count(spec.key) > 1:
-            raise InputError(f"--set {spec.key} is given {keys.count(spec.key)} times; give it once")
-        if len(spec.values) > 1:
-            raise InputError(
-                f"--set {spec.key}: one value per key in simulate "
-                f"(several: shapeservo sweep ... --set {spec.key}=V1,V2)"
-            )
-    if not specs:
-        return load_scenario(name_or_path), combinations([])[0]
-    source = resolve_scenario(name_or_path)
-    check_keys(source, specs)
-    (combo,) = combinations(specs)
-    try:
-        return load_scenario(name_or_path, overrides=combo.overrides()), combo
-    except InputError as exc:
-        raise InputError(f"--set {combo.label}: {exc}") from exc
-
-
 def run(args: argparse.Namespace) -> int:
     from shapeservo._io import check_output
     from shapeservo._validate import noise_within_image
@@ -107,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--detection-jitter is for --perception images (the synthetic matches take noise.sigma_px)")
     if args.detection_jitter is not None and not args.detection_jitter >= 0:
         raise InputError(f"--detection-jitter {args.detection_jitter} must be a number of pixels >= 0")
-    scenario, combo = _scenario(args.scenario, args.sets)
+    scenario, combo = scenario_with_sets(args.scenario, args.sets, command="simulate", reserved=_RESERVED)
     if args.detection_jitter is not None:
         noise_within_image(f"--detection-jitter {args.detection_jitter:g}", args.detection_jitter, scenario.image_size)
     seed = args.seed if args.seed is not None else scenario.seed
