@@ -16,6 +16,7 @@ from shapeservo.perception import (
     KltMatcher,
     MatchResult,
     open_source,
+    read_gray,
     template_from_photo,
     track_frames,
 )
@@ -246,3 +247,18 @@ def test_template_from_photo_frontal_view(sheet, spec, renderer):
     a, b = est - est.mean(0), true - true.mean(0)
     u, _, vt = np.linalg.svd(a.T @ b)
     assert np.max(np.linalg.norm(a @ (u @ vt) - b, axis=1)) < 1.0e-3  # measured: max 0.75 mm
+
+
+def test_a_float_tiff_is_read_by_the_frame_rules_and_one_out_of_range_is_named(tmp_path) -> None:
+    # OpenCV's 8-bit decoder refuses 32-bit samples: a float TIFF in [0, 1] was "not an image OpenCV can decode"
+    ramp = np.linspace(0.0, 1.0, 48 * 64, dtype=np.float32).reshape(48, 64)
+    cv2.imwrite(str(tmp_path / "ramp.tiff"), ramp)
+    np.testing.assert_array_equal(read_gray(tmp_path / "ramp.tiff"), np.rint(ramp * 255).astype(np.uint8))
+    cv2.imwrite(str(tmp_path / "counts.tif"), ramp * 4095)
+    with pytest.raises(
+        InputError, match=r"cannot read image .*counts\.tif: a float32 frame .* values in \[0\.0, 4095\.0\]"
+    ):
+        read_gray(tmp_path / "counts.tif")
+    colour = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "colour.tiff"), colour)
+    np.testing.assert_array_equal(read_gray(tmp_path / "colour.tiff"), cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY))

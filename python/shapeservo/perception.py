@@ -75,18 +75,28 @@ class MatchResult:
 def read_gray(path: str | Path) -> UInt8Array:
     """The image file ``path`` as 8-bit grayscale; an :class:`InputError` naming the file where OpenCV
     cannot read it (not an image, truncated, or more pixels than OpenCV decodes: ``CV_IO_MAX_IMAGE_PIXELS``,
-    2^30 by default, which it raises as ``cv2.error`` from inside ``imread``)."""
-    if Path(path).suffix.lower() in (".jpg", ".jpeg") and not _jpeg_ends(Path(path)):
+    2^30 by default, which it raises as ``cv2.error`` from inside ``imread``).
+
+    TIFF files are read as stored and converted by :func:`as_gray`'s rules (OpenCV's 8-bit decoder refuses
+    32-bit samples: a float TIFF in [0, 1], as scientific cameras write them, was "not an image")."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".jpg", ".jpeg") and not _jpeg_ends(Path(path)):
         # libjpeg decodes a truncated file, greys the rest and only prints "Premature end of JPEG file"
         raise InputError(f"cannot read image {path}: the JPEG is truncated (no end-of-image marker)")
+    stored = suffix in (".tif", ".tiff")
     try:
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if stored else cv2.IMREAD_GRAYSCALE)
     except cv2.error as exc:
         assertion = "CV_IO_MAX_IMAGE_PIXELS" in str(exc)
         reason = "it claims more pixels than OpenCV decodes (CV_IO_MAX_IMAGE_PIXELS)" if assertion else exc.err
         raise InputError(f"cannot read image {path}: {reason}") from None
     if img is None:
         raise InputError(f"cannot read image {path}: not an image OpenCV can decode, or truncated")
+    if stored:
+        try:
+            return as_gray(img)
+        except InputError as exc:
+            raise InputError(f"cannot read image {path}: {exc}") from None
     return np.asarray(img, dtype=np.uint8)  # IMREAD_GRAYSCALE gives 8 bits: no copy
 
 
