@@ -90,7 +90,28 @@ def test_help_lists_the_commands() -> None:
 def test_no_command_is_a_usage_error() -> None:
     out = run_cli()
     assert out.returncode == 2
-    assert "usage" in out.stderr.lower()
+    assert out.stderr == "shapeservo: error: the following arguments are required: COMMAND (see: shapeservo --help)\n"
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["simulate"], "shapeservo simulate: error: the following arguments are required: scenario"),
+        (
+            ["simulate", "a4-sheet", "--seed", "x"],
+            "shapeservo simulate: error: argument --seed: invalid int value: 'x'",
+        ),
+        (["nosuch"], "shapeservo: error: argument COMMAND: invalid choice: 'nosuch' (choose from 'simulate', "),
+        (["track", "--no-such-option"], "shapeservo track: error: "),
+    ],
+)
+def test_a_usage_error_is_one_line(argv: list[str], line: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # argparse printed its whole usage block first (7 lines for simulate); every other error is one line
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(line) and err.rstrip().endswith("--help)"), err
 
 
 def test_demo_prints_accuracy_and_speed(tmp_path) -> None:

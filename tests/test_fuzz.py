@@ -494,8 +494,8 @@ def assert_refused(argv: list[str]) -> None:
     assert "Traceback" not in err
     lines = err.strip().splitlines()
     assert lines and lines[-1].startswith("shapeservo"), err
-    if not lines[-1].startswith("shapeservo ") or ": error: argument" not in lines[-1]:  # not argparse's usage
-        assert len([x for x in lines if not x.startswith("shapeservo: warning")]) == 1, err
+    # one line, argparse's usage errors too (they printed the usage block first)
+    assert len([x for x in lines if not x.startswith("shapeservo: warning")]) == 1, err
 
 
 BAD_NUMBER = st.sampled_from(["0", "-1", "nan", "inf", "-inf", "1e309", "x", "", "2.5", "1e12"])

@@ -23,7 +23,7 @@ import sys
 import threading
 from collections.abc import Sequence
 from types import ModuleType
-from typing import Any
+from typing import Any, NoReturn
 
 from shapeservo._io import WRITE_ERRNOS
 from shapeservo.errors import InputError, ShapeServoError, Terminated
@@ -90,11 +90,17 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error on one line, as every other error of the command line (argparse printed
+    the whole usage block, 7 lines for ``simulate``, before it), and the way to the usage in it."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see: {self.prog} --help)\n")
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The argument parser with every subcommand of ``COMMANDS``, or only the command ``only``."""
-    parser = argparse.ArgumentParser(
-        prog="shapeservo", description=_DESCRIPTION, epilog=_EPILOG, formatter_class=_HelpFormatter
-    )
+    parser = _Parser(prog="shapeservo", description=_DESCRIPTION, epilog=_EPILOG, formatter_class=_HelpFormatter)
     parser.add_argument("--version", action=_Version, help="show the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for cmd in (_command(m) for m in _MODULES if only is None or m == only.replace("-", "_")):
