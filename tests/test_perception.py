@@ -16,6 +16,7 @@ from shapeservo.perception import (
     KltMatcher,
     MatchResult,
     open_source,
+    opencv_quiet,
     read_gray,
     template_from_photo,
     track_frames,
@@ -262,3 +263,19 @@ def test_a_float_tiff_is_read_by_the_frame_rules_and_one_out_of_range_is_named(t
     colour = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
     cv2.imwrite(str(tmp_path / "colour.tiff"), colour)
     np.testing.assert_array_equal(read_gray(tmp_path / "colour.tiff"), cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY))
+
+
+def test_a_damaged_tiff_is_one_error_without_opencv_s_log_lines(tmp_path, capfd: pytest.CaptureFixture[str]) -> None:
+    # OpenCV printed "[ERROR:0@0.066] global grfmt_tiff.cpp:117 TIFF_Error TIFFFetchDirectory: ..." beside it
+    image = np.random.default_rng(0).integers(0, 256, (100, 120), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "ok.tiff"), image)
+    data = (tmp_path / "ok.tiff").read_bytes()
+    (tmp_path / "bad.tiff").write_bytes(data[:200] + bytes(50) + data[250:400])
+    level = cv2.utils.logging.getLogLevel()
+    with pytest.raises(InputError, match=r"cannot read image .*bad\.tiff: not an image OpenCV can decode"):
+        read_gray(tmp_path / "bad.tiff")
+    assert capfd.readouterr().err == ""
+    assert cv2.utils.logging.getLogLevel() == level
+    with opencv_quiet(), opencv_quiet():  # nested: the outer one restores
+        assert cv2.utils.logging.getLogLevel() == cv2.utils.logging.LOG_LEVEL_SILENT
+    assert cv2.utils.logging.getLogLevel() == level

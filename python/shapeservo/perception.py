@@ -9,8 +9,10 @@ diagonals of the four sub-pixel refined corners).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from os import PathLike
@@ -72,6 +74,32 @@ class MatchResult:
         return len(self.ids) == 0
 
 
+_quiet_lock = threading.Lock()
+_quiet_depth = 0
+_quiet_previous = 0
+
+
+@contextlib.contextmanager
+def opencv_quiet() -> Iterator[None]:
+    """OpenCV's own log lines off while its decoders run: a damaged TIFF or AVI printed OpenCV's
+    ``[ERROR:0@0.066] global grfmt_tiff.cpp:117 ...`` lines beside the package's one-line error, which
+    says what could not be read. Nested and concurrent uses restore the level the first one found."""
+    global _quiet_depth, _quiet_previous
+    log_ = cv2.utils.logging
+    with _quiet_lock:
+        if _quiet_depth == 0:
+            _quiet_previous = log_.getLogLevel()
+            log_.setLogLevel(log_.LOG_LEVEL_SILENT)
+        _quiet_depth += 1
+    try:
+        yield
+    finally:
+        with _quiet_lock:
+            _quiet_depth -= 1
+            if _quiet_depth == 0:
+                log_.setLogLevel(_quiet_previous)
+
+
 def read_gray(path: str | Path) -> UInt8Array:
     """The image file ``path`` as 8-bit grayscale; an :class:`InputError` naming the file where OpenCV
     cannot read it (not an image, truncated, or more pixels than OpenCV decodes: ``CV_IO_MAX_IMAGE_PIXELS``,
@@ -85,7 +113,8 @@ def read_gray(path: str | Path) -> UInt8Array:
         raise InputError(f"cannot read image {path}: the JPEG is truncated (no end-of-image marker)")
     stored = suffix in (".tif", ".tiff")
     try:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if stored else cv2.IMREAD_GRAYSCALE)
+        with opencv_quiet():
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if stored else cv2.IMREAD_GRAYSCALE)
     except cv2.error as exc:
         assertion = "CV_IO_MAX_IMAGE_PIXELS" in str(exc)
         reason = "it claims more pixels than OpenCV decodes (CV_IO_MAX_IMAGE_PIXELS)" if assertion else exc.err
@@ -580,10 +609,11 @@ def open_source(source: str | int | os.PathLike[str]) -> Iterator[tuple[str, Mat
         raise InputError(f"source {path} is not a regular file, a folder, a camera index or a URL")
     if path.suffix.lower() in _IMAGE_EXT:
         return iter([(path.name, read_gray(path))])
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise InputError(f"cannot open video {path} (not a video file, or no codec)")
-    ok, first = cap.read()
+    with opencv_quiet():
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise InputError(f"cannot open video {path} (not a video file, or no codec)")
+        ok, first = cap.read()
     if not ok or first is None:
         raise InputError(f"video {path} has no readable frame")
     return _video_frames(cap, path.name, first)
@@ -614,7 +644,8 @@ def _video_frames(
         yield f"{name}#{i}", first
         i += 1
     while True:
-        ok, frame = cap.read()
+        with opencv_quiet():
+            ok, frame = cap.read()
         if not ok:
             break
         yield f"{name}#{i}", frame

@@ -119,7 +119,10 @@ def _fps(args: argparse.Namespace) -> float:
         return recording_fps(args)
     source = str(args.source)
     if not source.isdigit() and Path(source).is_file():
-        cap = cv2.VideoCapture(source)
+        from shapeservo.perception import opencv_quiet
+
+        with opencv_quiet():  # a damaged file is refused by the run itself, in one line
+            cap = cv2.VideoCapture(source)
         fps = cap.get(cv2.CAP_PROP_FPS) if cap.isOpened() else 0.0
         cap.release()
         if fps > 0:

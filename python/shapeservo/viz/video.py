@@ -57,7 +57,10 @@ class _OrthoView:
 
 def _frame_count(path: Path) -> int:
     """The frames of the video at ``path`` as its container states them (0 if it does not open)."""
-    capture = cv2.VideoCapture(str(path))
+    from shapeservo.perception import opencv_quiet
+
+    with opencv_quiet():
+        capture = cv2.VideoCapture(str(path))
     try:
         return max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 0) if capture.isOpened() else 0
     finally:
