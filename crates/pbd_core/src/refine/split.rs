@@ -428,29 +428,57 @@ mod tests {
         assert!(norm(&difference) < 1e-9 * norm(&steps[0]), "relative {:e}", norm(&difference) / norm(&steps[0]));
     }
 
+    /// The fits of the factorised and the conjugate-gradient solvers from `start` at stopping tolerance
+    /// `tolerance`, and their steps.
+    fn both_fits(
+        template: &Template,
+        start: &[Vec3],
+        obs: &Observations,
+        known: &KnownPoints,
+        tolerance: f64,
+    ) -> [(Vec<Vec3>, usize); 2] {
+        [false, true].map(|split| {
+            let scale = PixelScale::new(600.0, 600.0, 0.0).unwrap();
+            let params = RefineParams { tolerance, max_iters: 1000, ..RefineParams::default() };
+            let mut refiner = Refiner::new(template, scale, params).unwrap().forcing_split(split);
+            let mut shape = start.to_vec();
+            let outcome = refiner.refine(&mut shape, obs, known).unwrap();
+            assert!(outcome.converged(), "split {split}: {outcome:?}");
+            (shape, outcome.iterations)
+        })
+    }
+
+    fn farthest(a: &[Vec3], b: &[Vec3]) -> f64 {
+        a.iter().zip(b).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max)
+    }
+
     #[test]
     fn on_a_bent_sheet_conjugate_gradients_end_where_the_factorised_steps_do() {
         // 1,225 particles on a cylinder (1/r = 5 /m, 0.5 m away), pixels up to 1 px off, from the true
-        // shape: the two solvers take their own steps to the same minimum of E, to a micrometre.
+        // shape; once with every particle seen, once with a quarter of the sheet unseen and its four corners
+        // known (gripped). Run to a tight tolerance the two solvers end at the same minimum of E (1 / 29 nm
+        // apart when this was written); at the default one each stops short of it by the stopping rule
+        // (the factorised fit 0.6 / 40 µm from it), and the two fits are no farther apart than that
+        // (26 nm / 12 µm), in as many steps or fewer (13 / 13, 19 / 18).
         let template = Template::grid(35, 35, 0.297, 0.210, 1.0).unwrap();
         let truth = bend(&template, 5.0);
-        let obs = observe(&truth, 1.0);
-        let fits: Vec<(Vec<Vec3>, usize)> = [false, true]
-            .into_iter()
-            .map(|split| {
-                let scale = PixelScale::new(600.0, 600.0, 0.0).unwrap();
-                let mut refiner = Refiner::new(&template, scale, RefineParams::default()).unwrap().forcing_split(split);
-                let mut shape = truth.clone();
-                let outcome = refiner.refine(&mut shape, &obs, &KnownPoints::default()).unwrap();
-                assert!(outcome.converged(), "split {split}: {outcome:?}");
-                (shape, outcome.iterations)
-            })
-            .collect();
-        let apart = fits[0].0.iter().zip(&fits[1].0).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
-        let moved = fits[0].0.iter().zip(&truth).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
-        assert!(moved > 1e-4, "the fit moved {moved} m from the truth");
-        // 26 nm apart, the fit 0.98 mm from the truth, 13 steps each (when this was written)
-        assert!(apart < 1e-6, "fits {apart} m apart (moved {moved} m); steps {} / {}", fits[0].1, fits[1].1);
-        assert!(fits[1].1 <= fits[0].1 + 2, "steps {} (factorised) / {} (conjugate gradients)", fits[0].1, fits[1].1);
+        let all = observe(&truth, 1.0);
+        let (x_min, x_max) = truth.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.x), hi.max(p.x)));
+        let seen: Vec<usize> = (0..truth.len()).filter(|&i| truth[i].x < x_min + 0.75 * (x_max - x_min)).collect();
+        let rays: Vec<Vec3> = seen.iter().map(|&i| all.rays()[i]).collect();
+        let partial = Observations::new(seen, &rays, truth.len()).unwrap();
+        let corners = vec![0, 34, 35 * 34, 35 * 35 - 1];
+        let known =
+            KnownPoints::new(corners.clone(), corners.iter().map(|&i| truth[i]).collect(), truth.len()).unwrap();
+        for (obs, known) in [(&all, KnownPoints::default()), (&partial, known)] {
+            let [(tight, _), (tight_split, _)] = both_fits(&template, &truth, obs, &known, 1e-12);
+            assert!(farthest(&tight, &tight_split) < 1e-7, "minima {} m apart", farthest(&tight, &tight_split));
+            let [(fit, steps), (fit_split, steps_split)] =
+                both_fits(&template, &truth, obs, &known, RefineParams::default().tolerance);
+            let (apart, short) = (farthest(&fit, &fit_split), farthest(&fit, &tight));
+            assert!(farthest(&fit, &truth) > 1e-4, "the fit moved {} m from the truth", farthest(&fit, &truth));
+            assert!(apart <= short, "fits {apart} m apart, the factorised one {short} m from the minimum");
+            assert!(steps_split <= steps + 2, "steps {steps} (factorised) / {steps_split} (conjugate gradients)");
+        }
     }
 }
