@@ -31,8 +31,10 @@ use crate::template::Vec3;
 /// same within the noise, at 1,600 faster (0.39-1.45 s against 0.27-0.61 s).
 pub(super) const SPLIT_ABOVE: usize = 1_000;
 
-/// Relative residual |(H + λD) δ + g| / |g| at which the conjugate gradients stop: 1e-4, 1e-3 and 1e-2
-/// took the same 12 LM steps at 10,000 particles (95, 79 and 57 iterations in all), 1e-1 one step more.
+/// Relative residual |(H + λD) δ + g| / |g| at which the conjugate gradients stop. At 10,000 particles
+/// (1/r = 5 /m, 1 px, seed 100) 1e-4, 1e-3 and 1e-2 took the same 12 LM steps (95, 79 and 57 iterations
+/// in all, with an earlier M whose prior diagonal blocks kept only their normal entry); with this M 1e-2
+/// and 3e-2 12 steps (89 iterations at 1e-2, over 14 solves), 1e-1 13, in the same time within the noise.
 const TOLERANCE: f64 = 1e-2;
 
 /// Most conjugate-gradient iterations per step; the last iterate is the step.
