@@ -135,9 +135,8 @@
 //! development machine). It is solved instead by conjugate gradients to a
 //! relative residual of 10⁻², preconditioned by M: in each particle's frame
 //! (its unit normal n_b, two tangents) the data, edge and damping blocks of
-//! H⁺ + λD whole, and of the prior the (normal, normal) entry of every block
-//! plus the (tangent, tangent) part of the diagonal ones. The dropped part is
-//! what the prior's Hessian has along the tangents off the diagonal: n_kᵀ t_b,
+//! H⁺ + λD whole, and of the prior the (normal, normal) entry of every block.
+//! The dropped part is what the prior's Hessian has along the tangents: n_kᵀ t_b,
 //! small where the normals of a stencil's members are within a few degrees of
 //! its n_k, i.e. on a fine mesh; M is exact on a plane and positive definite
 //! wherever H⁺ + λD is. Its wide couplings are one unknown per particle, not

@@ -6,10 +6,13 @@
 //! the last accepted shape), the prior's Hessian μ² Σ_k S_kᵀS_k ⊗ n_k n_kᵀ
 //! couples mostly the normal components: n_k is within a few degrees of every
 //! member's n_b on a fine mesh. The preconditioner M keeps, of the prior, the
-//! (normal, normal) entry of every block and the (tangent, tangent) part of the
-//! diagonal blocks, and all of the data, edge and damping blocks (H⁺ + λD,
-//! rotated). Each kept part is positive semi-definite, so M is positive
-//! definite wherever H⁺ + λD is. Its wide couplings are then one unknown per
+//! (normal, normal) entry of every block, i.e. Σ_k v_k v_kᵀ with v_k the
+//! stencil's row projected on its members' normals, and all of the data, edge
+//! and damping blocks (H⁺ + λD, rotated). Each kept part is positive
+//! semi-definite, so M is positive definite wherever H⁺ + λD is. Keeping the
+//! (tangent, tangent) part of the prior's diagonal blocks as well made M worse:
+//! 84 / 81 iterations instead of 58 / 64 at 10,000 particles (±5 /m, 12 steps
+//! each), 73 / 68 instead of 56 / 68 over 2,025 and 3,600. Its wide couplings are then one unknown per
 //! particle instead of three: at 10,000 particles its Cholesky factor has
 //! 6.6 M entries against H's 18.6 M and is factorised ~4.5 x faster.
 
@@ -33,8 +36,8 @@ pub(super) const SPLIT_ABOVE: usize = 1_000;
 
 /// Relative residual |(H + λD) δ + g| / |g| at which the conjugate gradients stop. At 10,000 particles
 /// (1/r = 5 /m, 1 px, seed 100) 1e-4, 1e-3 and 1e-2 took the same 12 LM steps (95, 79 and 57 iterations
-/// in all, with an earlier M whose prior diagonal blocks kept only their normal entry); with this M 1e-2
-/// and 3e-2 12 steps (89 iterations at 1e-2, over 14 solves), 1e-1 13, in the same time within the noise.
+/// in all); with an M that also kept the (tangent, tangent) part of the prior's diagonal blocks, 1e-2 and
+/// 3e-2 12 steps, 1e-1 13, in the same time within the noise.
 const TOLERANCE: f64 = 1e-2;
 
 /// Most conjugate-gradient iterations per step; the last iterate is the step.
@@ -218,20 +221,11 @@ impl Split {
         }
     }
 
-    /// Adds the kept part of the prior's block `p` (row block `a`, column block `b`, global `m`):
-    /// its (normal, normal) entry, and on a diagonal block its (tangent, tangent) part too.
+    /// Adds the kept part of the prior's block `p` (row block `a`, column block `b`, global `m`): its
+    /// (normal, normal) entry n_aᵀ m n_b.
     pub(super) fn add_prior(&mut self, p: usize, [a, b]: [usize; 2], m: &Matrix3<f64>) {
-        if a == b {
-            let mut rotated = self.frames[b].transpose() * m * self.frames[b];
-            for k in 1..3 {
-                rotated[(0, k)] = 0.0;
-                rotated[(k, 0)] = 0.0;
-            }
-            self.add_rotated_diagonal(b, &rotated);
-        } else {
-            let (na, nb) = (self.frames[a].column(0), self.frames[b].column(0));
-            self.values[self.prior_entry[p]] += na.dot(&(m * nb));
-        }
+        let (na, nb) = (self.frames[a].column(0), self.frames[b].column(0));
+        self.values[self.prior_entry[p]] += na.dot(&(m * nb));
     }
 
     /// The step δ of (A) δ = -g by preconditioned conjugate gradients from 0, A the damped H in
