@@ -145,12 +145,12 @@
 //! ends the iteration as a failed factorisation does: the step is then taken on
 //! H⁺, whose preconditioner (the same M) is reused. The step is the exact
 //! model's to 10⁻², so the loop takes the steps it takes with factorised ones
-//! (12 at 10,000 particles) to the same minimum: on the unit test's 1,225
-//! particles 26 nm apart, or with a quarter unseen and four corners known 12 µm
+//! (12 at 10,000 particles) to the same minimum (on the unit test's 1,225
+//! particles 35 nm apart, or with a quarter unseen and four corners known 13 µm
 //! apart, where each stops 40 µm short of the minimum that both reach to
-//! 29 nm at a tolerance of 10⁻¹²
-//! and each costs one factorisation of M plus 2-11 iterations of one product
-//! with H and one solve with M. Using M itself as the model instead (no
+//! 8 nm at a tolerance of 10⁻¹²), and each costs one factorisation of M plus
+//! a few iterations (58 / 64 in 12 steps at 10,000 particles, ±5 /m) of one
+//! product with H and one solve with M. Using M itself as the model instead (no
 //! iterations) took 29-33 steps at 10,000 particles; keeping the factor of M
 //! over two or three steps made the iterations run into their limit (100).
 //!

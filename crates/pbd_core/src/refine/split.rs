@@ -452,10 +452,10 @@ mod tests {
     fn on_a_bent_sheet_conjugate_gradients_end_where_the_factorised_steps_do() {
         // 1,225 particles on a cylinder (1/r = 5 /m, 0.5 m away), pixels up to 1 px off, from the true
         // shape; once with every particle seen, once with a quarter of the sheet unseen and its four corners
-        // known (gripped). Run to a tight tolerance the two solvers end at the same minimum of E (1 / 29 nm
+        // known (gripped). Run to a tight tolerance the two solvers end at the same minimum of E (1 / 8 nm
         // apart when this was written); at the default one each stops short of it by the stopping rule
         // (the factorised fit 0.6 / 40 µm from it), and the two fits are no farther apart than that
-        // (26 nm / 12 µm), in as many steps or fewer (13 / 13, 19 / 18).
+        // (35 nm / 13 µm), in as many steps or fewer (13 / 13, 19 / 18).
         let template = Template::grid(35, 35, 0.297, 0.210, 1.0).unwrap();
         let truth = bend(&template, 5.0);
         let all = observe(&truth, 1.0);
