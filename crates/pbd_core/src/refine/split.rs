@@ -43,6 +43,15 @@ const TOLERANCE: f64 = 1e-2;
 /// Most conjugate-gradient iterations per step; the last iterate is the step.
 const MAX_ITERATIONS: usize = 100;
 
+/// Which value array of [`Split`] a block is added to.
+#[derive(Clone, Copy)]
+enum Target {
+    /// The kept part of H⁺ (set at each linearisation).
+    Values,
+    /// The kept part plus λ D_b (set before each factorisation).
+    Damped,
+}
+
 /// The preconditioner's pattern, values, factorisation and the iteration's vectors.
 pub(super) struct Split {
     /// Per free block, its frame: columns n, t, s.
@@ -189,15 +198,20 @@ impl Split {
 
     /// Adds R_bᵀ m R_b to diagonal block b (upper part).
     pub(super) fn add_diagonal(&mut self, b: usize, m: &Matrix3<f64>) {
-        let rotated = self.frames[b].transpose() * m * self.frames[b];
-        self.add_rotated_diagonal(b, &rotated);
+        self.add_rotated(b, m, Target::Values);
     }
 
-    fn add_rotated_diagonal(&mut self, b: usize, m: &Matrix3<f64>) {
+    /// Adds R_bᵀ m R_b to the upper part of diagonal block b of `target`.
+    fn add_rotated(&mut self, b: usize, m: &Matrix3<f64>, target: Target) {
+        let rotated = self.frames[b].transpose() * m * self.frames[b];
+        let values = match target {
+            Target::Values => &mut self.values,
+            Target::Damped => &mut self.damped,
+        };
         for c in 0..3 {
             let start = self.col_ptr[3 * b + c] + self.above[b][usize::from(c > 0)];
             for r in 0..=c {
-                self.values[start + r] += m[(r, c)];
+                values[start + r] += rotated[(r, c)];
             }
         }
     }
@@ -303,13 +317,7 @@ impl Split {
         self.damped.copy_from_slice(&self.values);
         for b in 0..self.frames.len() {
             let d = Matrix3::from_diagonal(&Vec3::from_column_slice(&scaling[3 * b..3 * b + 3])) * lambda;
-            let rotated = self.frames[b].transpose() * d * self.frames[b];
-            for c in 0..3 {
-                let start = self.col_ptr[3 * b + c] + self.above[b][usize::from(c > 0)];
-                for r in 0..=c {
-                    self.damped[start + r] += rotated[(r, c)];
-                }
-            }
+            self.add_rotated(b, &d, Target::Damped);
         }
         let dim = 3 * self.frames.len();
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &self.col_ptr, None, &self.row_idx);
