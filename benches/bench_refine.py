@@ -1,16 +1,18 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
     python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
-                                   [--warm | --seeds 100-109] [--tolerance 1e-7]
+                                   [--warm | --seeds 100-109] [--tolerance 1e-7] [--cpu]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
-every particle seen with 1 px noise (seed 100). Larger grids take one repeat per 1,000 particles less.
+every particle seen with 1 px noise (seed 100). Grids of 1,000 particles or more take half the repeats.
 ``--seeds FIRST-LAST`` times from scratch + refinement on each of those noise seeds instead of
 seed 100 and prints the median over seeds and the slowest, the LM steps and the mean and worst RMSE.
 ``--tolerance`` sets the refinement's stopping tolerance (``RefineParams.tolerance``). ``--warm`` times a tracking frame
 instead: the tracker is initialised from the noise-free pixels (a good start, as in tracking),
-then one ``track`` of the noisy pixels with and without refinement.
+then one ``track`` of the noisy pixels with and without refinement. ``--cpu`` times with the
+process's CPU time (``time.process_time``, every thread) instead of the wall clock: on a shared
+machine it counts less of the neighbours (the refinement runs on one thread).
 Templates of more than ``shapeservo.coarse.COARSE_ABOVE`` particles refine from the package's
 coarse-to-fine start (``ShapeTracker.initialize_result``).
 """
@@ -37,13 +39,16 @@ def _scene(
     return sheet, camera, truth, ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(seed))
 
 
+_clock = time.perf_counter  # --cpu: time.process_time
+
+
 def _from_scratch(tracker: ss.ShapeTracker, pixels: np.ndarray, ids: np.ndarray, *, refine: bool, repeats: int):
     """The median time (ms) of ``repeats`` from-scratch inferences, and the last result."""
     times, result = [], None
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = _clock()
         result = tracker.initialize_result(pixels, ids, refine=refine)
-        times.append((time.perf_counter() - start) * 1e3)
+        times.append((_clock() - start) * 1e3)
     assert result is not None
     return float(np.median(times)), result
 
@@ -66,9 +71,9 @@ def bench_warm(rows: int, cols: int, curvature: float, params: RefineParams) -> 
     for refine in (False, True):
         tracker = ss.ShapeTracker(sheet, camera, refine=params)
         tracker.initialize(camera.project(truth), ids, refine=False)
-        start = time.perf_counter()
+        start = _clock()
         result = tracker.track(pixels, ids, refine=refine)
-        elapsed = (time.perf_counter() - start) * 1e3
+        elapsed = (_clock() - start) * 1e3
         ref = result.refinement
         note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
         cells.append(f"{elapsed:9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
@@ -122,7 +127,11 @@ def main() -> None:
     parser.add_argument("--warm", action="store_true", help="one tracking frame from a noise-free start (one repeat)")
     parser.add_argument("--seeds", type=_seed_range, help="FIRST-LAST: from scratch on each noise seed instead of 100")
     parser.add_argument("--tolerance", type=float, help="the refinement's stopping tolerance (default: the package's)")
+    parser.add_argument("--cpu", action="store_true", help="time with the process's CPU time, not the wall clock")
     args = parser.parse_args()
+    if args.cpu:
+        global _clock
+        _clock = time.process_time
     # the refinement's settings of every tracker here (``--tolerance`` replaces the default)
     params = RefineParams() if args.tolerance is None else RefineParams(tolerance=args.tolerance)
     sizes = args.sizes or [(9, 10), (100, 100)][: 2 if args.big else 1]

@@ -141,6 +141,10 @@
 //! its n_k, i.e. on a fine mesh; M is exact on a plane and positive definite
 //! wherever H⁺ + λD is. Its wide couplings are one unknown per particle, not
 //! three: 6.6 M factor entries at 10,000 particles, factorised ~4.5 x faster.
+//! M is factorised and applied in single precision (its solves read the whole
+//! factor and are bound by memory traffic); the iteration, its products with
+//! H and the step stay in f64, so M's rounding can change how many iterations
+//! a step takes, not what it converges to.
 //! A direction of non-positive curvature of the exact model (compressed edges)
 //! ends the iteration as a failed factorisation does: the step is then taken on
 //! H⁺, whose preconditioner (the same M) is reused. The step is the exact

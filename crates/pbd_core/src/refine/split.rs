@@ -15,6 +15,18 @@
 //! each), 73 / 68 instead of 56 / 68 over 2,025 and 3,600. Its wide couplings are then one unknown per
 //! particle instead of three: at 10,000 particles its Cholesky factor has
 //! 6.6 M entries against H's 18.6 M and is factorised ~4.5 x faster.
+//!
+//! M is factorised and applied in single precision. The triangular solves,
+//! one per iteration, read the whole factor and are bound by memory traffic,
+//! which f32 halves (as it halves the factor, 26 MB at 10,000 particles); the
+//! iteration itself (residual, directions, products with H, the step) stays in
+//! f64 on the exact model, so rounding in M changes at most how many
+//! iterations a step takes, not the step's accuracy (to the residual asked).
+//! Side by side with the f64 factor: the same LM steps and RMSE, 1.4-1.5 x
+//! less time at 10,000 particles (benches/README.md). Where M does not
+//! factorise in f32 (a pivot lost to rounding, which f64 would have kept) the
+//! step counts as a failed factorisation: λ grows, which makes M better
+//! conditioned, and the step is taken again.
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
@@ -67,7 +79,12 @@ pub(super) struct Split {
     values: Vec<f64>,
     damped: Vec<f64>,
     pub(super) symbolic: SymbolicCholesky<usize>,
-    factor: Vec<f64>,
+    /// `damped` rounded to f32, what is factorised.
+    damped_f32: Vec<f32>,
+    /// M's Cholesky factor, f32 (see the module docs).
+    factor: Vec<f32>,
+    /// The right-hand side and solution of M's solve, f32, in the frames.
+    solution_f32: Vec<f32>,
     stack: MemBuffer,
     residual: Vec<f64>,
     preconditioned: Vec<f64>,
@@ -157,8 +174,8 @@ impl Split {
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
         let symbolic = symbolic_factor(pattern)?;
         let scratch = StackReq::any_of(&[
-            symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Spec::default()),
-            symbolic.solve_in_place_scratch::<f64>(1, Par::Seq),
+            symbolic.factorize_numeric_llt_scratch::<f32>(Par::Seq, Spec::default()),
+            symbolic.solve_in_place_scratch::<f32>(1, Par::Seq),
         ]);
         let nnz = row_idx.len();
         Ok(Self {
@@ -171,6 +188,8 @@ impl Split {
             values: try_filled(nnz, 0.0, MEMORY)?,
             damped: try_filled(nnz, 0.0, MEMORY)?,
             factor: try_filled(symbolic.len_val(), 0.0, MEMORY)?,
+            damped_f32: try_filled(nnz, 0.0, MEMORY)?,
+            solution_f32: try_filled(dim, 0.0, MEMORY)?,
             symbolic,
             stack: MemBuffer::try_new(scratch).map_err(|_| Error::OutOfMemory {
                 what: MEMORY,
@@ -263,16 +282,20 @@ impl Split {
         let (r, z, d, q) = (&mut self.residual, &mut self.preconditioned, &mut self.direction, &mut self.product);
         let frames = &self.frames;
         let stack = &mut self.stack;
-        // z = M⁻¹ r: into the frames, the factor's solve, back.
+        let solution = &mut self.solution_f32;
+        // z = M⁻¹ r: into the frames (rounded to f32), the factor's solve, back (f64).
         let mut precondition = |r: &[f64], z: &mut [f64]| {
             for (b, f) in frames.iter().enumerate() {
                 let v = f.transpose() * Vec3::from_column_slice(&r[3 * b..3 * b + 3]);
-                z[3 * b..3 * b + 3].copy_from_slice(v.as_slice());
+                for (x, v) in solution[3 * b..3 * b + 3].iter_mut().zip(v.iter()) {
+                    *x = *v as f32;
+                }
             }
-            let rhs = MatMut::from_column_major_slice_mut(z, dim, 1);
+            let rhs = MatMut::from_column_major_slice_mut(solution, dim, 1);
             llt.solve_in_place_with_conj(Conj::No, rhs, Par::Seq, MemStack::new(stack));
             for (b, f) in frames.iter().enumerate() {
-                let v = f * Vec3::from_column_slice(&z[3 * b..3 * b + 3]);
+                let x = &solution[3 * b..3 * b + 3];
+                let v = f * Vec3::new(f64::from(x[0]), f64::from(x[1]), f64::from(x[2]));
                 z[3 * b..3 * b + 3].copy_from_slice(v.as_slice());
             }
         };
@@ -312,19 +335,23 @@ impl Split {
         Some(())
     }
 
-    /// Factorises the preconditioner at λ: the kept values plus λ R_bᵀ D_b R_b on each diagonal block.
+    /// Factorises the preconditioner at λ (in f32): the kept values plus λ R_bᵀ D_b R_b on each diagonal
+    /// block.
     fn factorise(&mut self, lambda: f64, scaling: &[f64]) -> Option<()> {
         self.damped.copy_from_slice(&self.values);
         for b in 0..self.frames.len() {
             let d = Matrix3::from_diagonal(&Vec3::from_column_slice(&scaling[3 * b..3 * b + 3])) * lambda;
             self.add_rotated(b, &d, Target::Damped);
         }
+        for (rounded, d) in self.damped_f32.iter_mut().zip(&self.damped) {
+            *rounded = *d as f32;
+        }
         let dim = 3 * self.frames.len();
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &self.col_ptr, None, &self.row_idx);
         self.symbolic
             .factorize_numeric_llt(
                 &mut self.factor,
-                SparseColMatRef::new(pattern, &self.damped),
+                SparseColMatRef::new(pattern, &self.damped_f32),
                 Side::Upper,
                 LltRegularization::default(),
                 Par::Seq,
@@ -403,9 +430,10 @@ mod tests {
     }
 
     #[test]
-    fn on_a_plane_the_preconditioner_is_the_model_and_one_iteration_gives_the_factorised_step() {
+    fn on_a_plane_the_preconditioner_is_the_model_and_one_iteration_gives_the_factorised_step_to_f32_rounding() {
         // Where every normal is the same, the prior's Hessian has no tangential part in the
-        // particles' frames: M = H + λD and the first conjugate-gradient iterate is the step.
+        // particles' frames: M = H + λD and the first conjugate-gradient iterate is the step, to the
+        // rounding of M's f32 factor (3.6e-5 of the step when written; 1e-9 with an f64 factor).
         let template = Template::grid(36, 36, 0.297, 0.210, 1.0).unwrap();
         let flat: Vec<Vec3> = template.rest().iter().map(|p| Vec3::new(p.x, p.y, 0.5)).collect();
         let obs = observe(&flat, 1.0);
@@ -429,7 +457,7 @@ mod tests {
         let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
         let difference: Vec<f64> = steps[0].iter().zip(&steps[1]).map(|(a, b)| a - b).collect();
         assert!(norm(&steps[0]) > 0.0);
-        assert!(norm(&difference) < 1e-9 * norm(&steps[0]), "relative {:e}", norm(&difference) / norm(&steps[0]));
+        assert!(norm(&difference) < 2e-4 * norm(&steps[0]), "relative {:e}", norm(&difference) / norm(&steps[0]));
     }
 
     /// The fits of the factorised and the conjugate-gradient solvers from `start` at stopping tolerance
