@@ -127,7 +127,7 @@ _LONG_REFINE = _interrupted_call(  # about 0.3 s a step: minutes of Levenberg-Ma
 
 _REFINE_OUT_OF_MEMORY = textwrap.dedent(
     """
-    import re, resource
+    import re, resource, sys
     import numpy as np
     import shapeservo as ss
     from shapeservo import synthetic as syn
@@ -137,11 +137,13 @@ _REFINE_OUT_OF_MEMORY = textwrap.dedent(
     tracker = ss.ShapeTracker(t, camera)
     tracker.reset(truth)
     pixels, ids = camera.project(truth), np.arange(t.n)
-    # 150 MB more address space than is in use: the refinement's sparse factor needs about 300 MB here
+    # argv[1] MB (150 by default) more address space than is in use: the refinement needs 300-400 MB here
     used = int(re.search(r"VmSize:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1)) * 1024
-    resource.setrlimit(resource.RLIMIT_AS, (used + 150 * 10**6, resource.RLIM_INFINITY))
+    headroom = int(sys.argv[1]) if len(sys.argv) > 1 else 150
+    resource.setrlimit(resource.RLIMIT_AS, (used + headroom * 10**6, resource.RLIM_INFINITY))
     try:
         tracker.track(pixels, ids, refine=True)
+        print("refined", flush=True)
     except ss.OutOfMemoryError as e:
         assert isinstance(e, MemoryError) and isinstance(e, ss.RunError)
         print(f"out of memory kept={np.array_equal(tracker.shape, truth)}: {e}", flush=True)
@@ -192,6 +194,25 @@ def test_a_refinement_without_memory_for_its_factor_raises_and_keeps_the_shape()
     assert first.startswith("out of memory kept=True: refinement: the sparse Cholesky factor"), first
     assert "nothing was changed" in first
     assert second == "then tracked=True"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc/self/status")
+def test_no_address_space_limit_aborts_the_interpreter() -> None:
+    # The core's large buffers are allocated fallibly, its small ones are not: at 3 of 13 limits the small
+    # allocation after a large one that just fitted aborted the process ("memory allocation of 2048 bytes
+    # failed"); the extension's allocator now keeps a reserve for them (crates/py_shapeservo/src/reserve.rs).
+    # Every limit from 0 to 300 MB above the address space in use, 10 MB apart, and 600 MB (room for the
+    # refinement, which needs 300-400 MB here): a result or OutOfMemoryError, never an abort.
+    refined = {}
+    for headroom in [*range(0, 310, 10), 600]:
+        cmd = [sys.executable, "-c", _REFINE_OUT_OF_MEMORY, str(headroom)]
+        run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, f"{headroom} MB: rc {run.returncode}: {run.stderr[-500:]}"
+        first, second = run.stdout.splitlines()
+        assert first.startswith("out of memory kept=True") or first == "refined", f"{headroom} MB: {first}"
+        assert second == "then tracked=True", f"{headroom} MB: {second}"
+        refined[headroom] = first == "refined"
+    assert not refined[0] and refined[600], refined  # the sweep spans both outcomes
 
 
 def test_a_refinement_refused_after_tracking_leaves_the_tracker_as_it_was(sheet, camera) -> None:

@@ -51,11 +51,19 @@ pub fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> Result<T, Error> + Send)
     run_stoppable(py, |_| f())
 }
 
-/// [`run`] for a long call that takes a stop check: while it runs, the check
+/// [`run`] for a long call that takes a stop check: it first re-arms the allocator's reserve
+/// ([`crate::reserve`]; `OutOfMemoryError` where that does not fit); while it runs, the check
 /// re-attaches to Python every [`SIGNAL_CHECK_EVERY`] to run the signal
 /// handlers (on the main thread), so that Ctrl-C stops the call and raises
 /// `KeyboardInterrupt` (or whatever the handler raised).
 pub fn run_stoppable<T: Send>(py: Python<'_>, f: impl FnOnce(StopCheck<'_>) -> Result<T, Error> + Send) -> PyResult<T> {
+    if !crate::reserve::arm() {
+        return Err(CoreError(Error::OutOfMemory {
+            what: "shapeservo._core's reserve against running out of memory during a call",
+            bytes: Some(crate::reserve::RESERVE_BYTES as u64),
+        })
+        .into());
+    }
     let signals = SignalCheck::new();
     let out = py.detach(|| catch_unwind(AssertUnwindSafe(|| f(&|| signals.poll()))));
     if let Some(raised) = signals.raised.into_inner().unwrap_or_else(PoisonError::into_inner) {

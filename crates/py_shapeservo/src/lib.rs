@@ -8,8 +8,14 @@
 mod control;
 mod convert;
 mod refine;
+mod reserve;
 mod template;
 mod tracker;
+
+/// The system allocator with a reserve, so that running out of memory mid-call raises
+/// `OutOfMemoryError` instead of aborting the interpreter (see [`reserve`]).
+#[global_allocator]
+static ALLOCATOR: reserve::Reserved = reserve::Reserved;
 
 use pyo3::prelude::*;
 
