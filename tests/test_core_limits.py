@@ -147,6 +147,12 @@ _REFINE_OUT_OF_MEMORY = textwrap.dedent(
     except ss.OutOfMemoryError as e:
         assert isinstance(e, MemoryError) and isinstance(e, ss.RunError)
         print(f"out of memory kept={np.array_equal(tracker.shape, truth)}: {e}", flush=True)
+    if len(sys.argv) > 1:  # a plain track, still under the limit
+        try:
+            tracker.track(pixels, ids)
+            print("under the limit: tracked", flush=True)
+        except ss.OutOfMemoryError as e:
+            print(f"under the limit: {e}", flush=True)
     resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
     print(f"then tracked={tracker.track(pixels, ids).converged}", flush=True)
     """
@@ -202,17 +208,21 @@ def test_no_address_space_limit_aborts_the_interpreter() -> None:
     # allocation after a large one that just fitted aborted the process ("memory allocation of 2048 bytes
     # failed"); the extension's allocator now keeps a reserve for them (crates/py_shapeservo/src/reserve.rs).
     # Every limit from 0 to 300 MB above the address space in use, 10 MB apart, and 600 MB (room for the
-    # refinement, which needs 300-400 MB here): a result or OutOfMemoryError, never an abort.
-    refined = {}
+    # refinement, which needs 300-400 MB here): a result or OutOfMemoryError, never an abort; then a plain
+    # track under the same limit, refused where the reserve was spent and cannot be taken again.
+    refined, refused = {}, {}
     for headroom in [*range(0, 310, 10), 600]:
         cmd = [sys.executable, "-c", _REFINE_OUT_OF_MEMORY, str(headroom)]
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, f"{headroom} MB: rc {run.returncode}: {run.stderr[-500:]}"
-        first, second = run.stdout.splitlines()
+        first, under, last = run.stdout.splitlines()
         assert first.startswith("out of memory kept=True") or first == "refined", f"{headroom} MB: {first}"
-        assert second == "then tracked=True", f"{headroom} MB: {second}"
-        refined[headroom] = first == "refined"
+        reserve = "under the limit: shapeservo._core's reserve against running out of memory during a call: out of"
+        assert under == "under the limit: tracked" or under.startswith(reserve), f"{headroom} MB: {under}"
+        assert last == "then tracked=True", f"{headroom} MB: {last}"
+        refined[headroom], refused[headroom] = first == "refined", under != "under the limit: tracked"
     assert not refined[0] and refined[600], refined  # the sweep spans both outcomes
+    assert refused[0] and not refused[600], refused
 
 
 def test_a_refinement_refused_after_tracking_leaves_the_tracker_as_it_was(sheet, camera) -> None:
