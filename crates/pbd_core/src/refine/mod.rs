@@ -306,8 +306,10 @@ impl Refiner {
 
     /// [`Self::refine`] that asks `stop` before every Levenberg-Marquardt step
     /// and returns [`Error::Interrupted`] when it says yes (`shape` unchanged).
-    /// A step is one sparse factorisation: about 0.1 ms at 90 particles, 0.25 s
-    /// at 10,000.
+    /// A step is one sparse factorisation (about 0.1 ms at 90 particles) or, above
+    /// 1,000 free particles, one of the preconditioner and a few conjugate-gradient
+    /// iterations (0.1-0.2 s at 10,000; up to 100 iterations where the model is
+    /// indefinite, ~0.4 s).
     pub fn refine_with_stop(
         &mut self,
         shape: &mut [Vec3],
