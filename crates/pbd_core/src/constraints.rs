@@ -8,7 +8,7 @@
 //! once per group, and a group is sorted by particle index, so that the
 //! chunks of two threads write apart in memory (no false sharing). A lone
 //! thread projects the groups in a cache-blocked order with the same result
-//! bit for bit ([`crate::schedule`]).
+//! bit for bit (the private module `schedule`).
 
 use std::ops::Range;
 

@@ -96,7 +96,7 @@ fn min_bound_sq(blocks: &[Block], ri: &Vec3, li: &Vec3) -> f64 {
 }
 
 /// The maximum-depth start shape. Each visible particle is bounded by the
-/// same evenly strided set of at most [`MAX_PARTNERS`] visible partners, so
+/// same evenly strided set of at most `MAX_PARTNERS` (2,048) visible partners, so
 /// the cost is linear in the number of visible particles (times 2,048 at
 /// most); the bound is evaluated as min g²/sin² (no square root or
 /// division per pair besides one division, vectorised, on every rayon
