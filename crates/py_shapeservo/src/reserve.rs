@@ -67,9 +67,14 @@ pub fn arm() -> bool {
     true
 }
 
-/// Whether a failed allocation of `size` bytes may release the reserve and be tried again.
-fn retry(size: usize) -> bool {
-    size <= RESERVE_FOR && release()
+/// `allocate()`, and once more after releasing the reserve where it failed (null) for at most
+/// [`RESERVE_FOR`] bytes.
+fn retrying(size: usize, allocate: impl Fn() -> *mut u8) -> *mut u8 {
+    let block = allocate();
+    if block.is_null() && size <= RESERVE_FOR && release() {
+        return allocate();
+    }
+    block
 }
 
 // SAFETY: every method forwards to `System` with the caller's arguments (once more after freeing
@@ -77,32 +82,18 @@ fn retry(size: usize) -> bool {
 unsafe impl GlobalAlloc for Reserved {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         // SAFETY: the caller's contract, forwarded.
-        let block = unsafe { System.alloc(layout) };
-        if block.is_null() && retry(layout.size()) {
-            // SAFETY: as above.
-            return unsafe { System.alloc(layout) };
-        }
-        block
+        retrying(layout.size(), || unsafe { System.alloc(layout) })
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         // SAFETY: the caller's contract, forwarded.
-        let block = unsafe { System.alloc_zeroed(layout) };
-        if block.is_null() && retry(layout.size()) {
-            // SAFETY: as above.
-            return unsafe { System.alloc_zeroed(layout) };
-        }
-        block
+        retrying(layout.size(), || unsafe { System.alloc_zeroed(layout) })
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        // SAFETY: the caller's contract, forwarded; a failed realloc leaves `ptr` as it was.
-        let block = unsafe { System.realloc(ptr, layout, new_size) };
-        if block.is_null() && retry(new_size) {
-            // SAFETY: as above.
-            return unsafe { System.realloc(ptr, layout, new_size) };
-        }
-        block
+        // SAFETY: the caller's contract, forwarded; a failed realloc leaves `ptr` as it was, so it may be
+        // tried again.
+        retrying(new_size, || unsafe { System.realloc(ptr, layout, new_size) })
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {

@@ -55,15 +55,6 @@ const TOLERANCE: f64 = 1e-2;
 /// Most conjugate-gradient iterations per step; the last iterate is the step.
 const MAX_ITERATIONS: usize = 100;
 
-/// Which value array of [`Split`] a block is added to.
-#[derive(Clone, Copy)]
-enum Target {
-    /// The kept part of H⁺ (set at each linearisation).
-    Values,
-    /// The kept part plus λ D_b (set before each factorisation).
-    Damped,
-}
-
 /// The preconditioner's pattern, values, factorisation and the iteration's vectors.
 pub(super) struct Split {
     /// Per free block, its frame: columns n, t, s.
@@ -76,10 +67,10 @@ pub(super) struct Split {
     edge_start: Vec<[usize; 3]>,
     /// Per prior block of `Normal` (same order), its (normal, normal) entry.
     prior_entry: Vec<usize>,
+    /// The kept part of H⁺ (set at each linearisation).
     values: Vec<f64>,
-    damped: Vec<f64>,
     pub(super) symbolic: SymbolicCholesky<usize>,
-    /// `damped` rounded to f32, what is factorised.
+    /// `values` plus λ D_b on each diagonal block, rounded to f32: what is factorised.
     damped_f32: Vec<f32>,
     /// M's Cholesky factor, f32 (see the module docs).
     factor: Vec<f32>,
@@ -186,7 +177,6 @@ impl Split {
             edge_start,
             prior_entry,
             values: try_filled(nnz, 0.0, MEMORY)?,
-            damped: try_filled(nnz, 0.0, MEMORY)?,
             factor: try_filled(symbolic.len_val(), 0.0, MEMORY)?,
             damped_f32: try_filled(nnz, 0.0, MEMORY)?,
             solution_f32: try_filled(dim, 0.0, MEMORY)?,
@@ -217,22 +207,24 @@ impl Split {
 
     /// Adds R_bᵀ m R_b to diagonal block b (upper part).
     pub(super) fn add_diagonal(&mut self, b: usize, m: &Matrix3<f64>) {
-        self.add_rotated(b, m, Target::Values);
+        for (entry, v) in self.rotated(b, m) {
+            self.values[entry] += v;
+        }
     }
 
-    /// Adds R_bᵀ m R_b to the upper part of diagonal block b of `target`.
-    fn add_rotated(&mut self, b: usize, m: &Matrix3<f64>, target: Target) {
+    /// The upper part of R_bᵀ m R_b in diagonal block b: (entry of the values, value), six of them.
+    fn rotated(&self, b: usize, m: &Matrix3<f64>) -> [(usize, f64); 6] {
         let rotated = self.frames[b].transpose() * m * self.frames[b];
-        let values = match target {
-            Target::Values => &mut self.values,
-            Target::Damped => &mut self.damped,
-        };
+        let mut out = [(0, 0.0); 6];
+        let mut k = 0;
         for c in 0..3 {
             let start = self.col_ptr[3 * b + c] + self.above[b][usize::from(c > 0)];
             for r in 0..=c {
-                values[start + r] += rotated[(r, c)];
+                out[k] = (start + r, rotated[(r, c)]);
+                k += 1;
             }
         }
+        out
     }
 
     /// Adds the blocks of mesh edge `e` between blocks `bi` and `bj` (`usize::MAX`: known): `m` on
@@ -338,13 +330,14 @@ impl Split {
     /// Factorises the preconditioner at λ (in f32): the kept values plus λ R_bᵀ D_b R_b on each diagonal
     /// block.
     fn factorise(&mut self, lambda: f64, scaling: &[f64]) -> Option<()> {
-        self.damped.copy_from_slice(&self.values);
+        for (rounded, v) in self.damped_f32.iter_mut().zip(&self.values) {
+            *rounded = *v as f32;
+        }
         for b in 0..self.frames.len() {
             let d = Matrix3::from_diagonal(&Vec3::from_column_slice(&scaling[3 * b..3 * b + 3])) * lambda;
-            self.add_rotated(b, &d, Target::Damped);
-        }
-        for (rounded, d) in self.damped_f32.iter_mut().zip(&self.damped) {
-            *rounded = *d as f32;
+            for (entry, v) in self.rotated(b, &d) {
+                self.damped_f32[entry] = (self.values[entry] + v) as f32; // summed in f64, then rounded
+            }
         }
         let dim = 3 * self.frames.len();
         let pattern = SymbolicSparseColMatRef::new_checked(dim, dim, &self.col_ptr, None, &self.row_idx);
