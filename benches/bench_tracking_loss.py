@@ -8,7 +8,10 @@ particles (1 px noise); then ``GOOD`` good frames, then ``BAD`` loss frames of o
   20 random true matches, 1 px noise);
 * ``random-known``: the same 10 random pixels while the two gripped 2 x 2 patches are known (the good
   frames: 3 true matches and the patches, the paper's regime);
-* ``none``: no match and nothing known (the good frames as in ``random``) while the sheet keeps bending.
+* ``none``: no match and nothing known (the good frames as in ``random``) while the sheet keeps bending;
+* ``slip``: the good frames as in ``random-known`` with the patches' own particles matched too (their
+  markers in view); on the loss frames the matches stay true but one patch's known points are 5 cm off
+  along the sheet's x axis, as after a slipped grasp or with a wrong grasp offset in the forward kinematics.
 
 Per episode it records whether ``lost`` fired on any good frame (a false alarm) and the first loss frame
 on which it fired. The thresholds (``shapeservo.quality.LossThresholds``) were tuned once on seeds 0-9
@@ -30,7 +33,9 @@ from shapeservo import ShapeTracker
 from shapeservo import synthetic as syn
 
 GOOD, BAD = 10, 10
-KINDS = ("random", "random-known", "none")
+KINDS = ("random", "random-known", "none", "slip")
+#: How far the slipped patch's known points are off on the ``slip`` loss frames (metres).
+SLIP_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -44,8 +49,8 @@ class Episode:
     lost_error_mm: float  # the tracking error on the last loss frame
 
 
-def run_episode(kind: str, seed: int) -> Episode:
-    """Runs one episode of ``kind`` with ``seed``."""
+def run_episode(kind: str, seed: int, slip_m: float = SLIP_M) -> Episode:
+    """Runs one episode of ``kind`` with ``seed`` (``slip``: the known points ``slip_m`` off)."""
     rng = np.random.default_rng(seed)
     seq = syn.bend_sequence(frames=GOOD + BAD + 1, max_curvature=8.0)
     camera = syn.default_camera()
@@ -56,8 +61,11 @@ def run_episode(kind: str, seed: int) -> Episode:
     false_alarms, delay, error = 0, None, float("nan")
     for k, truth in enumerate(seq.shapes[1:]):
         bad = k >= GOOD
-        kid, kpt = (known, truth[known]) if kind == "random-known" else (None, None)
-        ids, pixels = _matches(kind, bad, truth, camera, rng, n)
+        kid, kpt = (known, truth[known]) if kind in ("random-known", "slip") else (None, None)
+        if kind == "slip" and bad:
+            kpt = kpt.copy()
+            kpt[: seq.patches.shape[1]] += np.array([slip_m, 0.0, 0.0])  # the first patch
+        ids, pixels = _matches(kind, bad, truth, camera, rng, n, known)
         result = tracker.track(pixels, ids, known_ids=kid, known_points=kpt)
         if not bad:
             false_alarms += int(result.lost)
@@ -68,10 +76,14 @@ def run_episode(kind: str, seed: int) -> Episode:
 
 
 def _matches(
-    kind: str, bad: bool, truth: np.ndarray, camera: object, rng: np.random.Generator, n: int
+    kind: str, bad: bool, truth: np.ndarray, camera: object, rng: np.random.Generator, n: int, known: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     if bad and kind == "none":
         return np.zeros(0, np.int64), np.zeros((0, 2))
+    if kind == "slip":  # 3 random true matches and the patches, good frames and loss frames alike
+        free = np.setdiff1d(np.arange(n), known)
+        ids = np.union1d(rng.choice(free, size=3, replace=False), known)
+        return ids, syn.observe(camera, truth, ids, sigma_px=1.0, rng=rng)  # type: ignore[arg-type]
     if bad:
         ids = np.sort(rng.choice(n, size=10, replace=False))
         return ids, rng.uniform([0.0, 0.0], [640.0, 480.0], (10, 2))
@@ -108,8 +120,18 @@ def main() -> None:
     args = parser.parse_args()
     results = run(args.episodes, args.first_seed)
     print(table(results))
-    errors = [r.lost_error_mm for r in results if r.kind != "none"]
+    errors = [r.lost_error_mm for r in results if r.kind in ("random", "random-known")]
     print(f"tracking error on the last loss frame (random kinds): median {np.median(errors):.0f} mm")
+    count = max(1, args.episodes // len(KINDS))
+    print(
+        f"\nslips smaller than {100 * SLIP_M:.0f} cm ({count} episodes each, the seeds of the slip episodes above):\n"
+    )
+    print("| slip | lost within 1 loss frame | ever (10 loss frames) | false alarms (good frames) |")
+    print("|---|---|---|---|")
+    for cm in (1, 2, 3, 4):
+        sel = [run_episode("slip", args.first_seed + 3 + len(KINDS) * e, cm / 100) for e in range(count)]
+        first, ever = sum(r.delay == 1 for r in sel), sum(r.delay is not None for r in sel)
+        print(f"| {cm} cm | {first} of {count} | {ever} of {count} | {sum(r.false_alarms for r in sel)} |")
 
 
 if __name__ == "__main__":

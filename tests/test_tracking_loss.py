@@ -8,6 +8,7 @@ from conftest import kinect_path_or_skip, load_bench
 from shapeservo import Camera, InputError, LossThresholds, ShapeTracker, Template
 from shapeservo import synthetic as syn
 from shapeservo.evaluation import load_sft_dataset
+from shapeservo.quality import loss_reason
 
 bench = load_bench("bench_tracking_loss")
 
@@ -52,7 +53,12 @@ def test_the_thresholds_are_the_trackers_and_checked(sheet, camera, bent) -> Non
     noisy = camera.project(bent[ids]) + np.random.default_rng(0).normal(0, 1.0, (10, 2))
     strict.reset(bent)
     assert strict.track(noisy, ids).lost
-    for bad in ({"reprojection_rms_px": 0.0}, {"strain_rms": float("nan")}, {"min_matches": 2.5}):
+    for bad in (
+        {"reprojection_rms_px": 0.0},
+        {"strain_rms": float("nan")},
+        {"min_matches": 2.5},
+        {"known_reprojection_px": -1},
+    ):
         with pytest.raises(InputError):
             LossThresholds(**bad)  # type: ignore[arg-type]
     with pytest.raises(InputError, match="loss must be"):
@@ -68,3 +74,41 @@ def test_no_false_alarm_on_the_kinect_sequence() -> None:
         ids = np.flatnonzero(data["vis"][k])
         result = tracker.initialize_result(data["q_px"][k].T[ids], ids)
         assert not result.lost and result.quality.reprojection_rms_px < 1.0  # measured: at most 0.50 px
+
+
+def test_a_gripped_particle_whose_known_point_disagrees_with_its_match_is_a_loss() -> None:
+    # The 9 x 10 sheet on its 5 /m cylinder, its four corners gripped and every particle matched (1 px noise):
+    # one corner's known point moved across its line of sight, as a slipped grasp or a wrong camera pose
+    # would. The other 89 matches keep the RMS low (5.9 px at 5 cm), so only the known particle's own
+    # disagreement shows it.
+    sheet = Template.grid(9, 10, 0.297, 0.210, bending=1.0)
+    camera = syn.default_camera()
+    truth = syn.cylinder_bend(sheet.rest, 5.0)
+    ids = np.arange(sheet.n)
+    pixels = syn.observe(camera, truth, ids, sigma_px=1.0, rng=np.random.default_rng(0))
+    corners = np.array([0, 9, 80, 89])
+    verdicts = {}
+    for offset_m in (0.0, 0.01, 0.05):
+        tracker = ShapeTracker(sheet, camera)
+        tracker.initialize(pixels, ids, known_ids=corners, known_points=truth[corners])
+        known = truth[corners].copy()
+        known[0, 0] += offset_m
+        result = tracker.track(pixels, ids, known_ids=corners, known_points=known)
+        q = result.quality
+        assert q.known_matched == 4
+        # the known point's own pixel error: offset_m * f / z (600 px, 0.5 m: 12 px per cm) plus the noise
+        assert abs(q.known_reprojection_max_px - offset_m * 1200.0) < 4.0 + 0.1 * offset_m * 1200.0, q
+        assert q.reprojection_rms_px < 10.0  # the RMS alone would not say it
+        verdicts[offset_m] = (result.lost, loss_reason(q, tracker.loss))
+        if offset_m > 0:
+            assert q.known_worst == 0
+    assert verdicts[0.0] == (False, None) and verdicts[0.01] == (False, None)
+    lost, reason = verdicts[0.05]
+    assert lost and reason is not None and "known particle 0's match is 5" in reason and "> 40 px" in reason
+    # a looser bound keeps it; with no known particle matched the measure is empty
+    loose = ShapeTracker(sheet, camera, loss=LossThresholds(known_reprojection_px=100.0))
+    loose.initialize(pixels, ids, known_ids=corners, known_points=known)
+    assert not loose.track(pixels, ids, known_ids=corners, known_points=known).lost
+    unmatched = loose.track(pixels[4:], ids[4:], known_ids=np.array([0, 1]), known_points=truth[[0, 1]])
+    assert (unmatched.quality.known_matched, unmatched.quality.known_reprojection_max_px) == (0, 0.0)
+    assert unmatched.quality.known_worst == -1
