@@ -28,6 +28,10 @@ margin, measured on the servo runs' matched known particles (``simulate`` a4-she
 panda-sheet 0, shoe-sole 0, a4-sheet-mujoco 0, card-gravity-mujoco 0; 3 px noise; with ``--perception
 images`` the grippers hide their markers and no known particle is matched): at most 8.7 px. It finds a
 disagreement of more than ~3.3 cm across the line of sight at 0.5 m with f = 600 px, not a smaller one.
+Pixel noise alone crosses it where 40 px is a few σ: a4-sheet seeds 0-4 had no lost frame at σ = 3 and
+10 px, 0-2 per run at 15 px and 3-6 at 20 px (every run converged, with up to 5 more iterations; the
+fit moves the free particles onto their lines of sight, so their residuals do not tell the noise level
+and the bound cannot follow it).
 
 A servo loop should stop commanding the robots while ``lost`` and re-initialise the tracker from scratch
 (:meth:`~shapeservo.ShapeTracker.initialize`) once good matches return.
