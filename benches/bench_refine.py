@@ -1,7 +1,7 @@
 """From-scratch inference with and without the ML refinement: time per frame (median) and RMSE.
 
     python benches/bench_refine.py [--repeats 5] [--big] [--sizes 9x10,20x20,30x30] [--curvature 5]
-                                   [--warm | --seeds 100-109] [--tolerance 1e-7] [--cpu]
+                                   [--warm | --seeds 100-109] [--tolerance 1e-7] [--cpu] [--unseen 0.25]
 
 Sheets of 90 (9 x 10) and, with --big, 10,000 (100 x 100; minutes) particles, or the grids of
 --sizes (rows x columns, A4), rolled on a cylinder (1/r = 5 /m unless --curvature says otherwise),
@@ -12,7 +12,9 @@ seed 100 and prints the median over seeds and the slowest, the LM steps and the 
 instead: the tracker is initialised from the noise-free pixels (a good start, as in tracking),
 then one ``track`` of the noisy pixels with and without refinement. ``--cpu`` times with the
 process's CPU time (``time.process_time``, every thread) instead of the wall clock: on a shared
-machine it counts less of the neighbours (the refinement runs on one thread).
+machine it counts less of the neighbours (the refinement runs on one thread). ``--unseen F``
+leaves the particles of the last fraction F of the sheet's length (largest x) unseen, from scratch,
+nothing known: the RMSE is then printed over all particles and over the seen ones.
 Templates of more than ``shapeservo.coarse.COARSE_ABOVE`` particles refine from the package's
 coarse-to-fine start (``ShapeTracker.initialize_result``).
 """
@@ -53,15 +55,20 @@ def _from_scratch(tracker: ss.ShapeTracker, pixels: np.ndarray, ids: np.ndarray,
     return float(np.median(times)), result
 
 
-def bench(rows: int, cols: int, repeats: int, curvature: float, params: RefineParams) -> str:
+def bench(rows: int, cols: int, repeats: int, curvature: float, params: RefineParams, unseen: float = 0.0) -> str:
     sheet, camera, truth, ids, pixels = _scene(rows, cols, curvature)
+    x = sheet.rest[:, 0]
+    seen = x <= x.max() - unseen * (x.max() - x.min()) if unseen > 0 else np.ones(sheet.n, dtype=bool)
     cells = []
     for refine in (False, True):
         tracker = ss.ShapeTracker(sheet, camera, refine=params)
-        median, result = _from_scratch(tracker, pixels, ids, refine=refine, repeats=repeats)
+        median, result = _from_scratch(tracker, pixels[seen], ids[seen], refine=refine, repeats=repeats)
         ref = result.refinement
         note = "" if ref is None else f", {ref.iterations} LM steps, converged {ref.converged}"
-        cells.append(f"{median:9.1f} ms  {syn.rmse(result.shape, truth) * 1e3:6.2f} mm{note}")
+        error = f"{syn.rmse(result.shape, truth) * 1e3:6.2f} mm"
+        if unseen > 0:
+            error += f" (seen {syn.rmse(result.shape[seen], truth[seen]) * 1e3:.2f})"
+        cells.append(f"{median:9.1f} ms  {error}{note}")
     return f"{sheet.n:>7}  PBD {cells[0]}  |  PBD + refinement {cells[1]}"
 
 
@@ -128,6 +135,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=_seed_range, help="FIRST-LAST: from scratch on each noise seed instead of 100")
     parser.add_argument("--tolerance", type=float, help="the refinement's stopping tolerance (default: the package's)")
     parser.add_argument("--cpu", action="store_true", help="time with the process's CPU time, not the wall clock")
+    parser.add_argument(
+        "--unseen", type=float, default=0.0, help="fraction of the sheet's length unseen (from scratch)"
+    )
     args = parser.parse_args()
     if args.cpu:
         global _clock
@@ -145,10 +155,12 @@ def main() -> None:
         for rows, cols in sizes:
             print(bench_warm(rows, cols, args.curvature, params), flush=True)
         return
+    if not 0.0 <= args.unseen < 1.0:
+        parser.error(f"--unseen {args.unseen} is not a fraction in [0, 1)")
     print("particles  from scratch (median time, RMSE)")
     for rows, cols in sizes:
         repeats = args.repeats if rows * cols < 1000 else max(1, args.repeats // 2)
-        print(bench(rows, cols, repeats, args.curvature, params))
+        print(bench(rows, cols, repeats, args.curvature, params, args.unseen), flush=True)
 
 
 if __name__ == "__main__":

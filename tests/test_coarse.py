@@ -67,6 +67,23 @@ def test_an_occluded_sheet_with_known_corners(camera) -> None:
     assert np.allclose(result.shape[known], truth[known], atol=1e-12), "known particles stay where they are"
 
 
+@pytest.mark.parametrize("curvature", [5.0, -5.0])
+def test_a_2025_particle_sheet_a_quarter_unseen_and_nothing_known_refines(camera, curvature: float) -> None:
+    # 45 x 45 sheet, the last quarter of its length unseen, no known particle, 1 px, seed 101: measured
+    # 0.69 / 0.77 mm (+5 / -5 /m) in 139 / 75 steps. The coarse template needs more than 200 steps here
+    # (seed 100: 211); with 200 it stopped, the full refinement started from the crumpled Particle-SfT shape,
+    # ran out of steps too, and that shape came back (seed 100, +5 /m: 48.5 mm, 9.7 s).
+    sheet = Template.grid(45, 45, 0.297, 0.210)
+    x = sheet.rest[:, 0]
+    seen = np.flatnonzero(x <= x.max() - 0.25 * (x.max() - x.min()))
+    truth = syn.cylinder_bend(sheet.rest, curvature)
+    px = syn.observe(camera, truth, seen, sigma_px=1.0, rng=np.random.default_rng(101))
+    result = ShapeTracker(sheet, camera).initialize_result(px, seen, refine=True)
+    assert result.refinement is not None and result.refinement.converged
+    assert syn.rmse(result.shape, truth) <= 2.0 * MM, syn.rmse(result.shape, truth)
+    assert syn.rmse(result.shape[seen], truth[seen]) <= 0.6 * MM
+
+
 def test_wrong_matches_stay_out_of_a_large_template_s_refinement(camera) -> None:
     # 30 x 30 sheet, 1 px, 5 % random matches (45), seed 101: the full refinement after the coarse
     # start leaves out what the screen flags, as from scratch: measured 0.50 mm (0.47 clean) in 0.16 s.

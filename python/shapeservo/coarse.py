@@ -11,6 +11,10 @@ the spacing; that shape is carried to every particle by linear interpolation ove
 subset's mesh (barycentric coordinates in the flattened rest shape, extrapolated from the
 nearest triangle outside it), and the full template is refined from there
 (``benches/bench_refine.py``; benches/README.md has the figures).
+
+The subset's refinement may take :data:`COARSE_STEP_FACTOR` times the refinement's ``max_iters``
+steps: a step of it costs ~0.3 ms against 0.1-0.4 s on a 10,000-particle template, and where part of
+the sheet is unseen it needs more than 200 (the unseen flap is held by the curvature prior alone).
 """
 
 from __future__ import annotations
@@ -20,12 +24,25 @@ from numpy.typing import NDArray
 
 from shapeservo._validate import FloatArray, IntArray
 
-__all__ = ["COARSE_ABOVE", "COARSE_PARTICLES", "barycentric_weights", "farthest_points", "flatten", "interpolate"]
+__all__ = [
+    "COARSE_ABOVE",
+    "COARSE_PARTICLES",
+    "COARSE_STEP_FACTOR",
+    "barycentric_weights",
+    "farthest_points",
+    "flatten",
+    "interpolate",
+]
 
 #: Templates of more particles than this start their from-scratch refinement coarse to fine.
 COARSE_ABOVE = 800
 #: Particles of the coarse template (about a 12 x 12 grid on an A4 sheet: 1.6 mm RMS after its refinement at 1 px).
 COARSE_PARTICLES = 144
+#: The coarse template's refinement may take this many times ``RefineParams.max_iters`` steps. With the last
+#: quarter of the A4 sheet unseen (1/r = 5 /m, 1 px, seed 100) it took 211 steps at 2,025 particles and 370 at
+#: 10,000; at the default 200 it stopped short, and the full refinement then started from the crumpled
+#: Particle-SfT shape and ran out of steps too (2,025: 9.7 s, 48.5 mm; 10,000: 82 s, 79.6 mm returned).
+COARSE_STEP_FACTOR = 10
 
 
 def flatten(rest: FloatArray) -> FloatArray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -270,7 +271,11 @@ class ShapeTracker(Uncopyable):
             flat = coarse.flatten(rest)
             pick = coarse.farthest_points(flat, coarse.COARSE_PARTICLES, known)
             sub = Template(rest[pick], bending=self.template.bending)
-            tracker = ShapeTracker(sub, self.camera, **self._settings)  # type: ignore[arg-type]
+            params = self._settings["refine"]
+            assert isinstance(params, RefineParams)
+            steps = min(MAX_COUNT, params.max_iters * coarse.COARSE_STEP_FACTOR)  # its steps are cheap
+            settings = {**self._settings, "refine": dataclasses.replace(params, max_iters=steps)}
+            tracker = ShapeTracker(sub, self.camera, **settings)  # type: ignore[arg-type]
             self._coarse = (key, pick, tracker, coarse.barycentric_weights(flat, flat[pick], sub.triangles))
         return self._coarse[1:]
 
