@@ -122,7 +122,7 @@ impl NotConverged {
     /// The reason in words.
     pub fn describe(self) -> &'static str {
         match self {
-            Self::IterationLimit => "the iteration limit was reached before the fit converged",
+            Self::IterationLimit => "the iteration limit (RefineParams.max_iters) was reached before the fit converged",
             Self::Stalled => "no step lowered the objective (stalled)",
             Self::Factorisation => "the damped normal matrix was not positive definite",
             Self::BehindCamera => "a visible particle of the start shape is behind the camera",
