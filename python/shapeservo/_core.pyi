@@ -39,8 +39,9 @@ REFINE_LOSSES: list[str]
 
 _F = NDArray[np.float64]
 _I = NDArray[np.int64]
-# (matches, reprojection_rms_rad, reprojection_max_rad, behind_camera, strain_rms, strain_max)
-_Quality = tuple[int, float, float, int, float, float]
+# (matches, reprojection_rms_rad, reprojection_max_rad, behind_camera, strain_rms, strain_max,
+#  known_matched, known_reprojection_max_rad, known_worst (-1: none))
+_Quality = tuple[int, float, float, int, float, float, int, float, int]
 # (converged, reason, iterations, cost_before, cost_after, residuals_px, max_strain, screened_out)
 _Refinement = tuple[bool, str | None, int, float, float, _F, float, int]
 _Outcome = tuple[_F, int, float, bool, bool, _Quality, _Refinement | None]

@@ -3,9 +3,11 @@
 ``converged`` only says that Algorithm 1 came to rest (RMS(v) <= eps). It also comes to rest on wrong
 matches: ten random pixels pull the sheet hundreds of millimetres away, some particles behind the camera,
 and still "converge". The Rust core measures every result (``pbd_core::quality``): the reprojection error
-of the matches, the particles behind the camera and the relative edge-length error of the mesh. The
-verdict ``lost`` is True when any of these holds (:class:`LossThresholds`, tuned on seeds 0-9 of
-``benches/bench_tracking_loss.py`` and on the good frames of simulated servo runs, then frozen):
+of the matches, the particles behind the camera, the relative edge-length error of the mesh and, for
+known particles that are also matched, how far their matches are from their known points. The verdict
+``lost`` is True when any of these holds (:class:`LossThresholds`, tuned on seeds 0-9 of
+``benches/bench_tracking_loss.py`` and on the good frames of simulated servo runs, then frozen; the
+known-particle bound came later, see below):
 
 * a particle is at or behind the camera plane;
 * the reprojection RMS of the matches exceeds ``reprojection_rms_px`` (40 px);
@@ -42,12 +44,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from shapeservo._validate import FloatArray, IntArray, integer, real
+from shapeservo._validate import integer, real
 from shapeservo.camera import Camera
 
-__all__ = ["FitQuality", "LossThresholds", "is_lost", "known_reprojection", "loss_reason"]
+__all__ = ["FitQuality", "LossThresholds", "is_lost", "loss_reason"]
 
 
 @dataclass(frozen=True)
@@ -77,42 +77,22 @@ class FitQuality:
     behind_camera: int
     strain_rms: float
     strain_max: float
-    known_matched: int = 0
-    known_reprojection_max_px: float = 0.0
-    known_worst: int = -1
+    known_matched: int
+    known_reprojection_max_px: float
+    known_worst: int
 
     @classmethod
     def from_core(
-        cls,
-        raw: tuple[int, float, float, int, float, float],
-        camera: Camera,
-        known: int,
-        known_reprojection: tuple[int, float, int] = (0, 0.0, -1),
+        cls, raw: tuple[int, float, float, int, float, float, int, float, int], camera: Camera, known: int
     ) -> FitQuality:
-        """From the core's tuple (matches, rms rad, max rad, behind, strain rms, strain max) and
-        :func:`known_reprojection`'s (matched known particles, their largest angle in rad, its particle)."""
-        matches, rms_rad, max_rad, behind, strain_rms, strain_max = raw
+        """From the core's tuple (matches, rms rad, max rad, behind, strain rms, strain max, known matched,
+        their max rad, the worst known particle or -1)."""
+        matches, rms_rad, max_rad, behind, strain_rms, strain_max, known_matched, known_rad, worst = raw
         focal_px = math.sqrt(camera.K[0, 0] * camera.K[1, 1])
-        count, known_rad, worst = known_reprojection
         return cls(
             matches, known, rms_rad * focal_px, max_rad * focal_px, behind, strain_rms, strain_max,
-            count, known_rad * focal_px, worst,
+            known_matched, known_rad * focal_px, worst,
         )  # fmt: skip
-
-
-def known_reprojection(
-    ids: IntArray, rays: FloatArray, known_ids: IntArray, known_points: FloatArray
-) -> tuple[int, float, int]:
-    """Of the known particles that are also matched (``ids`` with their lines of sight ``rays``, camera frame),
-    how many there are, the largest angle (rad) between a match's line of sight and its known point's
-    direction, and that particle (0, 0.0, -1 when none is matched)."""
-    both, at_match, at_known = np.intersect1d(ids, known_ids, return_indices=True)
-    if both.size == 0:
-        return 0, 0.0, -1
-    ray, point = rays[at_match], known_points[at_known]
-    angle = np.arctan2(np.linalg.norm(np.cross(ray, point), axis=1), np.einsum("ij,ij->i", ray, point))
-    worst = int(np.argmax(angle))
-    return int(both.size), float(angle[worst]), int(both[worst])
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from shapeservo._validate import (
 )
 from shapeservo.camera import Camera
 from shapeservo.errors import InputError
-from shapeservo.quality import FitQuality, LossThresholds, is_lost, known_reprojection
+from shapeservo.quality import FitQuality, LossThresholds, is_lost
 from shapeservo.template import Template
 
 
@@ -260,7 +260,7 @@ class ShapeTracker(Uncopyable):
             if result is not None:
                 return result
         raw = self._core.infer(*args, max_iters=self.init_max_iters, eps=self.init_eps, refine=refine)
-        return self._result(raw, args)
+        return self._result(raw, len(args[2]))
 
     def _coarse_stage(self, known: IntArray) -> tuple[IntArray, ShapeTracker, tuple[IntArray, FloatArray]]:
         """The subset for these known particles, its tracker and every particle's place in its mesh,
@@ -306,7 +306,7 @@ class ShapeTracker(Uncopyable):
         shape, _, _, _, _, q, refined = self._core.track(vis, rays, kid, kpt, refine=True, iterate=False, screen=True)
         if refined is None or not refined[0]:
             return None
-        return self._result((shape, first[1], first[2], first[3], first[4], q, refined), (vis, rays, kid, kpt))
+        return self._result((shape, first[1], first[2], first[3], first[4], q, refined), len(kid))
 
     def track(
         self,
@@ -328,11 +328,11 @@ class ShapeTracker(Uncopyable):
                 (needs at least 3 visible or known particles not on one line of sight).
         """
         args = self._inputs(pixels, ids, known_ids, known_points)
-        return self._result(self._core.track(*args, refine=_flag("refine", refine)), args)
+        return self._result(self._core.track(*args, refine=_flag("refine", refine)), len(args[2]))
 
-    def _result(self, raw: _Outcome, inputs: tuple[IntArray, FloatArray, IntArray, FloatArray]) -> TrackResult:
+    def _result(self, raw: _Outcome, known: int) -> TrackResult:
         shape, iterations, residual, converged, flipped, q, refined = raw
-        quality = FitQuality.from_core(q, self.camera, len(inputs[2]), known_reprojection(*inputs))
+        quality = FitQuality.from_core(q, self.camera, known)
         refinement = None if refined is None else Refinement(*refined)
         return TrackResult(
             shape,
@@ -385,6 +385,5 @@ def _flag(name: str, value: object) -> bool:
 
 
 _RefinementTuple = tuple[bool, "str | None", int, float, float, FloatArray, float, int]
-_Outcome = tuple[
-    FloatArray, int, float, bool, bool, tuple[int, float, float, int, float, float], _RefinementTuple | None
-]
+_QualityTuple = tuple[int, float, float, int, float, float, int, float, int]
+_Outcome = tuple[FloatArray, int, float, bool, bool, _QualityTuple, _RefinementTuple | None]

@@ -9,11 +9,15 @@
 //!   it is the pixel error near the principal point; a particle behind the camera gives θ > 90°);
 //! * particles at or behind the camera plane (z ≤ 0);
 //! * relative edge-length error of the A-constraints, (|x_i - x_j| - l_ij) / l_ij (the sheet is
-//!   isometric: a few per cent is noise, tens of per cent is a torn fit).
+//!   isometric: a few per cent is noise, tens of per cent is a torn fit);
+//! * of the known (gripped) particles that are also matched, the largest angle between the match's line
+//!   of sight and the direction of the known point: the fit pins known particles, so this is where the
+//!   robot's forward kinematics and the image disagree (a slipped grasp, a wrong camera pose), which the
+//!   other matches hide from the RMS.
 
 use crate::constraints::Constraints;
 use crate::template::Vec3;
-use crate::tracker::{Observations, Tracker};
+use crate::tracker::{KnownPoints, Observations, Tracker};
 
 /// How well a shape explains its matches and keeps its template's lengths (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -30,10 +34,18 @@ pub struct FitQuality {
     pub strain_rms: f64,
     /// The largest absolute relative length error of the A-constraints.
     pub strain_max: f64,
+    /// Known particles that are also matched.
+    pub known_matched: usize,
+    /// Of those, the largest angle between the match's line of sight and the known point's direction,
+    /// radians (0 when none is matched).
+    pub known_reprojection_max_rad: f64,
+    /// The particle of `known_reprojection_max_rad` (None when no known particle is matched).
+    pub known_worst: Option<usize>,
 }
 
-/// The [`FitQuality`] of `shape` for the matches `obs` (unit lines of sight) and the template's `constraints`.
-pub fn fit_quality(shape: &[Vec3], obs: &Observations, constraints: &Constraints) -> FitQuality {
+/// The [`FitQuality`] of `shape` for the matches `obs` (unit lines of sight), the known points `known`
+/// and the template's `constraints`.
+pub fn fit_quality(shape: &[Vec3], obs: &Observations, known: &KnownPoints, constraints: &Constraints) -> FitQuality {
     let (mut sum_sq, mut max_angle) = (0.0_f64, 0.0_f64);
     for (&i, l) in obs.ids().iter().zip(obs.rays()) {
         let x = shape[i];
@@ -50,6 +62,7 @@ pub fn fit_quality(shape: &[Vec3], obs: &Observations, constraints: &Constraints
         edges += 1;
     }
     let rms = |sum: f64, count: usize| if count == 0 { 0.0 } else { (sum / count as f64).sqrt() };
+    let (known_matched, known_reprojection_max_rad, known_worst) = known_agreement(shape.len(), obs, known);
     FitQuality {
         matches: obs.len(),
         reprojection_rms_rad: rms(sum_sq, obs.len()),
@@ -57,12 +70,48 @@ pub fn fit_quality(shape: &[Vec3], obs: &Observations, constraints: &Constraints
         behind_camera: shape.iter().filter(|p| p.z <= 0.0).count(),
         strain_rms: rms(strain_sq, edges),
         strain_max,
+        known_matched,
+        known_reprojection_max_rad,
+        known_worst,
     }
 }
 
+/// Of the known particles that are also matched: their count, the largest angle between such a match's
+/// line of sight and its known point's direction, and that particle. Linear in the particles: the
+/// matches are found through a per-particle table where both sets are large, by a scan where one is small.
+fn known_agreement(n: usize, obs: &Observations, known: &KnownPoints) -> (usize, f64, Option<usize>) {
+    let (mut count, mut max_angle, mut worst) = (0, 0.0_f64, None);
+    let mut visit = |i: usize, ray: &Vec3, point: &Vec3| {
+        let angle = ray.cross(point).norm().atan2(ray.dot(point));
+        count += 1;
+        if worst.is_none() || angle > max_angle {
+            (max_angle, worst) = (angle, Some(i));
+        }
+    };
+    if obs.len().saturating_mul(known.len()) <= 4 * n.max(64) {
+        for (&i, point) in known.ids().iter().zip(known.points()) {
+            if let Some(k) = obs.ids().iter().position(|&j| j == i) {
+                visit(i, &obs.rays()[k], point);
+            }
+        }
+    } else {
+        let mut matched = vec![usize::MAX; n];
+        for (k, &j) in obs.ids().iter().enumerate() {
+            matched[j] = k;
+        }
+        for (&i, point) in known.ids().iter().zip(known.points()) {
+            if matched[i] != usize::MAX {
+                visit(i, &obs.rays()[matched[i]], point);
+            }
+        }
+    }
+    (count, max_angle, worst)
+}
+
 impl Tracker {
-    /// The [`FitQuality`] of the stored shape (the result of the last call) for the matches `obs`.
-    pub fn quality(&self, obs: &Observations) -> FitQuality {
-        fit_quality(self.shape(), obs, self.constraints())
+    /// The [`FitQuality`] of the stored shape (the result of the last call) for the matches `obs` and
+    /// the known points `known`.
+    pub fn quality(&self, obs: &Observations, known: &KnownPoints) -> FitQuality {
+        fit_quality(self.shape(), obs, known, self.constraints())
     }
 }

@@ -17,8 +17,8 @@ use crate::template::TemplateCore;
 type Outcome<'py> = (Bound<'py, PyArray2<f64>>, usize, f64, bool, bool, Quality, Option<Refinement<'py>>);
 
 /// `pbd_core::FitQuality` as a tuple: (matches, reprojection_rms_rad, reprojection_max_rad,
-/// behind_camera, strain_rms, strain_max).
-type Quality = (usize, f64, f64, usize, f64, f64);
+/// behind_camera, strain_rms, strain_max, known_matched, known_reprojection_max_rad, known_worst (-1: none)).
+type Quality = (usize, f64, f64, usize, f64, f64, usize, f64, i64);
 
 /// Algorithm 1 with its workspace (see `shapeservo.ShapeTracker`).
 #[pyclass(module = "shapeservo._core")]
@@ -100,7 +100,7 @@ impl TrackerCore {
                 } else {
                     TrackOutcome { iterations: 0, residual_m: 0.0, converged: true, flipped: false }
                 };
-                return Ok((out, tracker.quality(&obs), None));
+                return Ok((out, tracker.quality(&obs, &known), None));
             }
             check_determined(&obs, &known)?; // before Algorithm 1 moves the stored shape
             let refiner = refiner(slot, &template.inner, setup, stop)?;
@@ -116,7 +116,7 @@ impl TrackerCore {
                 } else {
                     refine_tracked(tracker, refiner, &obs, &known, stop)?
                 };
-                Ok((out, tracker.quality(&obs), Some(refined)))
+                Ok((out, tracker.quality(&obs, &known), Some(refined)))
             })
         })?;
         Ok(this.outcome(py, out))
@@ -149,7 +149,7 @@ impl TrackerCore {
             } else {
                 (tracker.infer_from_scratch_with_stop(&obs, &known, &params, stop)?, None)
             };
-            Ok((out, tracker.quality(&obs), refined))
+            Ok((out, tracker.quality(&obs, &known), refined))
         })?;
         Ok(this.outcome(py, out))
     }
@@ -214,8 +214,18 @@ impl TrackerCore {
         py: Python<'py>,
         (out, q, refined): (TrackOutcome, FitQuality, Option<RefineOutcome>),
     ) -> Outcome<'py> {
-        let quality =
-            (q.matches, q.reprojection_rms_rad, q.reprojection_max_rad, q.behind_camera, q.strain_rms, q.strain_max);
+        let worst = q.known_worst.map_or(-1, |i| i as i64);
+        let quality = (
+            q.matches,
+            q.reprojection_rms_rad,
+            q.reprojection_max_rad,
+            q.behind_camera,
+            q.strain_rms,
+            q.strain_max,
+            q.known_matched,
+            q.known_reprojection_max_rad,
+            worst,
+        );
         let shape = points_to_py(py, self.inner.shape());
         let refinement = refined.map(|r| refinement_to_py(py, r));
         (shape, out.iterations, out.residual_m, out.converged, out.flipped, quality, refinement)
