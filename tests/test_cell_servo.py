@@ -285,6 +285,23 @@ def test_ctrl_c_stops_the_loop_and_the_robots(tmp_path: Path, cells: list[Cell])
     assert cell.sim is not None and cell.sim.stopped and "interrupted by Ctrl-C" in cell.sim.faults()[0]
 
 
+def test_a_stop_on_lost_tracking_says_why_the_last_frame_was_lost(tmp_path: Path, cells: list[Cell]) -> None:
+    class Wrong:  # detections at random pixels: the fit cannot explain them (the reprojection RMS rule)
+        def __init__(self) -> None:
+            self.rng = np.random.default_rng(0)
+
+        def match(self, image: object) -> MatchResult:
+            return MatchResult(np.arange(10), self.rng.uniform([0.0, 0.0], [640.0, 480.0], (10, 2)))
+
+    def wrong(cell: Cell) -> None:
+        cell.perception.matcher = Wrong()
+
+    run, _ = run_cell(write_cell(tmp_path), cells, during=after_targets(3, wrong))
+    assert run.result.stopped == "tracking_lost", run.result.message
+    assert "frames in a row" in run.result.message and "; the last: " in run.result.message
+    assert "px >" in run.result.message.split("; the last: ")[1], run.result.message
+
+
 def test_lost_tracking_holds_the_robots_then_stops_them(tmp_path: Path, cells: list[Cell]) -> None:
     class Blind:
         def match(self, image: object) -> MatchResult:
@@ -298,6 +315,7 @@ def test_lost_tracking_holds_the_robots_then_stops_them(tmp_path: Path, cells: l
 
     run, cell = run_cell(write_cell(tmp_path), cells, during=after_targets(3, blind))
     assert run.result.stopped == "tracking_lost" and "tracking lost on 6 frames in a row" in run.result.message
+    assert run.result.message.endswith("the last: no match detected"), run.result.message
     assert len(cell.servers[0].stats.accepted) <= sent_before[0] + 1  # at most the command already under way
     assert cell.sim is not None and cell.sim.stopped
     assert len(cell.servers[0].stats.accepted) == sum(c["sent"] for c in run.commands)

@@ -117,12 +117,14 @@ def _errors(cell: Cell, out: StepOutcome, desired: FloatArray) -> tuple[float, f
     return max_dist_mm(out.tracked, truth), max_dist_mm(truth, cell.setup.desired_shape), truth
 
 
-def _hold(cell: Cell, step: ServoStep, qs: list[FloatArray], k: int, lost: int) -> None:
-    """A lost frame: nothing is commanded; the tracker restarts from scratch on the next frame's detections
-    (the buckle chosen by reprojection). More than ``max_lost_frames`` in a row stop the run."""
+def _hold(cell: Cell, step: ServoStep, qs: list[FloatArray], k: int, lost: int, reason: str) -> None:
+    """A lost frame (``reason``: why): nothing is commanded; the tracker restarts from scratch on the next
+    frame's detections (the buckle chosen by reprojection). More than ``max_lost_frames`` in a row stop the
+    run, naming the last frame's reason."""
     if lost > cell.spec.max_lost_frames:
         raise TrackingLostError(
-            f"iteration {k}: tracking lost on {lost} frames in a row (max_lost_frames = {cell.spec.max_lost_frames})"
+            f"iteration {k}: tracking lost on {lost} frames in a row (max_lost_frames = {cell.spec.max_lost_frames}); "
+            f"the last: {reason}"
         )
     det, _ = cell.perception.detect(cell.spec.camera.frame_timeout_s)
     if len(det.ids):
@@ -172,7 +174,7 @@ def servo_cell(
                 break
             if len(obs.ids) == 0 or out.tracking_lost:  # hold: no command, start the tracker afresh
                 lost, lost_total = lost + 1, lost_total + 1
-                _hold(cell, step, qs, k, lost)
+                _hold(cell, step, qs, k, lost, "no match detected" if len(obs.ids) == 0 else str(out.lost_reason))
                 records.append(replace(rec, servo_error_mm=records[-1].servo_error_mm if records else initial_err))
                 late += _pace(t_next)
                 continue

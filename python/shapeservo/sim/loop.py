@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike
 from shapeservo._validate import FloatArray
 from shapeservo.control import ControlStep
 from shapeservo.errors import TrackingDivergedError
+from shapeservo.quality import loss_reason
 from shapeservo.robots import Arm
 from shapeservo.sim.perception import Observation
 from shapeservo.sim.setup import IK_TOL_M, IK_TOL_RAD, ServoSetup
@@ -52,6 +53,7 @@ class StepOutcome:
     failure: str | None = None
     message: str = ""
     tracking_lost: bool = False  # the tracker's ``lost`` verdict on this frame (TrackResult.lost)
+    lost_reason: str | None = None  # why it was lost (shapeservo.quality.loss_reason), None when not
 
 
 class ArmsReach:
@@ -117,7 +119,10 @@ class ServoStep:
                 return StepOutcome(shape, ctrl, None, tr.converged, _ms(t0, t1), _ms(t1, t2), _ms(t2), "ik", msg)
             new_qs.append(res.q)
         lost = bool(tr.lost)
-        return StepOutcome(shape, ctrl, new_qs, tr.converged, _ms(t0, t1), _ms(t1, t2), _ms(t2), tracking_lost=lost)
+        reason = loss_reason(tr.quality, self.tracker.loss) if lost else None
+        return StepOutcome(
+            shape, ctrl, new_qs, tr.converged, _ms(t0, t1), _ms(t1, t2), _ms(t2), tracking_lost=lost, lost_reason=reason
+        )
 
 
 def _ms(t0: float, t1: float | None = None) -> float:
