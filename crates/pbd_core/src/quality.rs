@@ -77,32 +77,20 @@ pub fn fit_quality(shape: &[Vec3], obs: &Observations, known: &KnownPoints, cons
 }
 
 /// Of the known particles that are also matched: their count, the largest angle between such a match's
-/// line of sight and its known point's direction, and that particle. Linear in the particles: the
-/// matches are found through a per-particle table where both sets are large, by a scan where one is small.
+/// line of sight and its known point's direction, and that particle (each match found through a
+/// per-particle table: linear in the particles).
 fn known_agreement(n: usize, obs: &Observations, known: &KnownPoints) -> (usize, f64, Option<usize>) {
+    let mut matched = vec![usize::MAX; n];
+    for (k, &j) in obs.ids().iter().enumerate() {
+        matched[j] = k;
+    }
     let (mut count, mut max_angle, mut worst) = (0, 0.0_f64, None);
-    let mut visit = |i: usize, ray: &Vec3, point: &Vec3| {
+    for (&i, point) in known.ids().iter().zip(known.points()) {
+        let Some(ray) = obs.rays().get(matched[i]) else { continue };
         let angle = ray.cross(point).norm().atan2(ray.dot(point));
         count += 1;
         if worst.is_none() || angle > max_angle {
             (max_angle, worst) = (angle, Some(i));
-        }
-    };
-    if obs.len().saturating_mul(known.len()) <= 4 * n.max(64) {
-        for (&i, point) in known.ids().iter().zip(known.points()) {
-            if let Some(k) = obs.ids().iter().position(|&j| j == i) {
-                visit(i, &obs.rays()[k], point);
-            }
-        }
-    } else {
-        let mut matched = vec![usize::MAX; n];
-        for (k, &j) in obs.ids().iter().enumerate() {
-            matched[j] = k;
-        }
-        for (&i, point) in known.ids().iter().zip(known.points()) {
-            if matched[i] != usize::MAX {
-                visit(i, &obs.rays()[matched[i]], point);
-            }
         }
     }
     (count, max_angle, worst)

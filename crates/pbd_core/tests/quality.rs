@@ -75,7 +75,7 @@ fn a_matched_known_particle_off_its_line_of_sight_is_measured_and_an_unmatched_o
     let q = fit_quality(&shape, &obs, &known, &Constraints::from_template(&t));
     assert_eq!((q.known_matched, q.known_worst), (2, Some(3)));
     assert!((q.known_reprojection_max_rad - 0.02).abs() < 1e-12, "{q:?}");
-    // the same through the table path (many matches times many known particles)
+    // every particle known, particle 3 off
     let many = KnownPoints::new(
         (0..t.len()).collect(),
         shape.iter().enumerate().map(|(i, p)| if i == 3 { off } else { *p }).collect(),
